@@ -1,0 +1,37 @@
+# bodylink: two commands do all the set-up.
+#   make run   create .venv if needed, install, start the daemon on the loopback backend (real time)
+#   make test  the same set-up, then lint, type-check and the whole test suite
+#
+# System packages: none are needed for the loopback backend and the current suite.
+# (Hardware adapters added later document theirs here and .ci/run installs them.)
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test lint bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/bodylink run --config config.yaml --clock real
+
+lint: $(STAMP)
+	$(BIN)/ruff check daemon adapters protocol tests scripts
+	$(BIN)/mypy
+
+test: $(STAMP) lint
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python scripts/bench_loop.py --json
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,64 @@
+"""Adapters registered by name and imported lazily.
+
+A vendor SDK (``natnet``, ``pyspacemouse``, ``kortex_api``) is imported only when its adapter is
+chosen in the config, so the daemon and the loopback backend run without any of them. Each entry
+names a module and a factory ``create(config, context) -> adapter``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from adapters.base import AdapterInitError
+
+
+@dataclass(frozen=True)
+class AdapterContext:
+    """What every adapter factory may use.
+
+    Attributes:
+        now_s: the daemon's monotonic clock [s]; adapters stamp samples with it on receipt.
+        key_prefix: the Zenoh key prefix (``bodylink`` by default).
+        zenoh_session: returns the daemon's shared Zenoh session (opened on first use), or None
+            when the run has no Zenoh.
+    """
+
+    now_s: Callable[[], float]
+    key_prefix: str = "bodylink"
+    zenoh_session: Callable[[], Any] | None = None
+
+
+# slot -> kind -> "module:factory". A fixed table, not import-time registration: what exists is
+# visible here, and nothing is imported until chosen.
+_REGISTRY: dict[str, dict[str, str]] = {
+    "body": {
+        "simulated": "adapters.loopback.simulated_inputs:create_body_source",
+    },
+    "joystick": {
+        "simulated": "adapters.loopback.simulated_inputs:create_joystick_source",
+    },
+    "robot": {
+        "fake": "adapters.loopback.fake_robot:create",
+    },
+}
+
+
+def kinds(slot: str) -> list[str]:
+    """The kinds registered for ``slot``, sorted."""
+    return sorted(_REGISTRY.get(slot, {}))
+
+
+def create(slot: str, config: Any, context: AdapterContext) -> Any:
+    """Import the factory registered for ``config.kind`` in ``slot`` and build the adapter."""
+    kind = config.kind
+    try:
+        target = _REGISTRY[slot][kind]
+    except KeyError:
+        raise AdapterInitError(kind, f"no {slot} adapter named {kind!r}; known: {kinds(slot)}") from None
+    module_name, _, function_name = target.partition(":")
+    module = importlib.import_module(module_name)
+    factory: Callable[[Any, AdapterContext], Any] = getattr(module, function_name)
+    return factory(config, context)

@@ -1,0 +1,152 @@
+"""Rotations and rigid poses, the one place where frame conventions are written down.
+
+Conventions used throughout bodylink:
+
+- Quaternions are ``quat_xyzw`` = (x, y, z, w), Hamilton product, as NatNet, Pinocchio's
+  coefficients and the Zenoh messages use them. They are unit-norm; ``w >= 0`` is *not* enforced
+  (q and -q are the same rotation).
+- ``R_a_to_b`` / ``rotation_body_in_world`` maps coordinates expressed in the child frame into the
+  parent frame: ``p_world = R_body_in_world @ p_body + position_body_in_world``. This is the paper's
+  ``R_{W -> E_H}``.
+- Every length is in metres, every angle in radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Vec3 = NDArray[np.float64]
+Quat = NDArray[np.float64]
+Mat3 = NDArray[np.float64]
+
+
+def as_vec3(values: object) -> Vec3:
+    """Return ``values`` as a float64 array of shape (3,), or raise ``ValueError``."""
+    array = np.asarray(values, dtype=np.float64).reshape(-1)
+    if array.shape != (3,):
+        raise ValueError(f"expected 3 values, got shape {array.shape}")
+    return array
+
+
+def quat_normalized(quat_xyzw: object) -> Quat:
+    """Return the unit quaternion along ``quat_xyzw``; raise ``ValueError`` on a zero or non-finite one."""
+    q = np.asarray(quat_xyzw, dtype=np.float64).reshape(-1)
+    if q.shape != (4,):
+        raise ValueError(f"expected 4 quaternion coefficients, got shape {q.shape}")
+    norm = float(np.linalg.norm(q))
+    if not np.isfinite(norm) or norm < 1e-9:
+        raise ValueError(f"quaternion {q.tolist()} has no direction")
+    return q / norm
+
+
+def quat_to_matrix(quat_xyzw: object) -> Mat3:
+    """Rotation matrix of a quaternion (x, y, z, w); the quaternion is normalised first."""
+    x, y, z, w = quat_normalized(quat_xyzw)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(rotation: Mat3) -> Quat:
+    """Quaternion (x, y, z, w) of a rotation matrix, with ``w >= 0`` (Shepperd's method)."""
+    m = np.asarray(rotation, dtype=np.float64)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0.0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
+    q = q / np.linalg.norm(q)
+    return q if q[3] >= 0.0 else -q
+
+
+def quat_multiply(a_xyzw: Quat, b_xyzw: Quat) -> Quat:
+    """Hamilton product ``a * b`` (apply ``b`` first, then ``a``)."""
+    ax, ay, az, aw = a_xyzw
+    bx, by, bz, bw = b_xyzw
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def axis_angle_to_matrix(rotation_vector: object) -> Mat3:
+    """Rotation matrix of a rotation vector (axis times angle [rad]), Rodrigues' formula."""
+    v = as_vec3(rotation_vector)
+    angle = float(np.linalg.norm(v))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = v / angle
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx)
+
+
+def matrix_to_axis_angle(rotation: Mat3) -> Vec3:
+    """Rotation vector (axis times geodesic angle in [0, pi] [rad]) of a rotation matrix."""
+    q = matrix_to_quat(rotation)  # w >= 0, so the angle is in [0, pi]
+    sin_half = float(np.linalg.norm(q[:3]))
+    if sin_half < 1e-12:
+        return np.zeros(3)
+    angle = 2.0 * np.arctan2(sin_half, q[3])
+    return np.asarray(q[:3] / sin_half * angle, dtype=np.float64)
+
+
+def rotation_about_z(angle_rad: float) -> Mat3:
+    """Rotation by ``angle_rad`` about the z axis."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True, slots=True)
+class RigidPose:
+    """A frame's pose in a parent frame: ``p_parent = rotation @ p_child + position``.
+
+    Attributes:
+        position: origin of the child frame in the parent frame [m], shape (3,).
+        rotation: child-to-parent rotation matrix, shape (3, 3).
+    """
+
+    position: Vec3
+    rotation: Mat3
+
+    @staticmethod
+    def from_position_quat(position: object, quat_xyzw: object) -> RigidPose:
+        return RigidPose(as_vec3(position), quat_to_matrix(quat_xyzw))
+
+    @staticmethod
+    def identity() -> RigidPose:
+        return RigidPose(np.zeros(3), np.eye(3))
+
+    @property
+    def quat_xyzw(self) -> Quat:
+        return matrix_to_quat(self.rotation)
+
+    def transform_point(self, point_in_child: Vec3) -> Vec3:
+        """Coordinates in the parent frame of a point given in the child frame [m]."""
+        return np.asarray(self.rotation @ point_in_child + self.position, dtype=np.float64)
+
+    def compose(self, child: RigidPose) -> RigidPose:
+        """``self * child``: the pose of ``child``'s frame in ``self``'s parent frame."""
+        return RigidPose(self.transform_point(child.position), self.rotation @ child.rotation)
+
+    def inverse(self) -> RigidPose:
+        rotation_t = self.rotation.T
+        return RigidPose(-rotation_t @ self.position, rotation_t)
