@@ -74,6 +74,28 @@ class JointFeedback:
     fault: str | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class RobotDescription:
+    """What a robot adapter needs to know of the arm's model.
+
+    Attributes:
+        name: model name (``gen3``, ``jaco2``).
+        lower_limits_rad / upper_limits_rad: position limits, -inf/+inf for continuous joints [rad].
+        velocity_limits_rad_s: the model's joint speed limits [rad/s].
+        start_joint_positions_rad: where a simulated arm starts [rad].
+    """
+
+    name: str
+    lower_limits_rad: FloatArray
+    upper_limits_rad: FloatArray
+    velocity_limits_rad_s: FloatArray
+    start_joint_positions_rad: FloatArray
+
+    @property
+    def joint_count(self) -> int:
+        return len(self.velocity_limits_rad_s)
+
+
 class AdapterError(Exception):
     """Base of every adapter error; ``adapter`` names the adapter kind (for example ``natnet``)."""
 
@@ -111,6 +133,10 @@ class BodyPoseSource(Adapter, Protocol):
         """The newest valid sample received up to ``now_s``, or None if there has been none."""
         ...
 
+    def health(self, now_s: float) -> str | None:
+        """None while the source works; else a short machine-readable reason (``"disconnected"``)."""
+        ...
+
 
 @runtime_checkable
 class JoystickSource(Adapter, Protocol):
@@ -118,6 +144,14 @@ class JoystickSource(Adapter, Protocol):
 
     def latest(self, now_s: float) -> JoystickSample | None:
         """The newest reading up to ``now_s``, or None if the device has said nothing yet."""
+        ...
+
+    def health(self, now_s: float) -> str | None:
+        """None while the device works; else a reason such as ``"unplugged"`` or ``"stuck"``.
+
+        A joystick at rest is silent: silence alone is not a fault, a non-zero value that stops
+        being refreshed is.
+        """
         ...
 
 

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
-from adapters.base import AdapterInitError
+from adapters.base import AdapterInitError, RobotDescription
+
+S = TypeVar("S")
 
 
 @dataclass(frozen=True)
@@ -24,11 +26,27 @@ class AdapterContext:
         key_prefix: the Zenoh key prefix (``bodylink`` by default).
         zenoh_session: returns the daemon's shared Zenoh session (opened on first use), or None
             when the run has no Zenoh.
+        robot: the arm's model data (joint count, limits, start pose), for robot adapters.
+        config: the whole daemon configuration (``daemon.config.Config``), read-only.
+        observe_state: registers a callback that receives every state message the daemon publishes,
+            as a headset would see it (the simulated operator watches the display through this).
     """
 
     now_s: Callable[[], float]
     key_prefix: str = "bodylink"
     zenoh_session: Callable[[], Any] | None = None
+    robot: RobotDescription | None = None
+    config: Any = None
+    observe_state: Callable[[Callable[[Any], None]], None] | None = None
+    _shared: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def shared(self, key: str, make: Callable[[], S]) -> S:
+        """One object per ``key`` for this daemon: two slots served by one device (or one simulated
+        person) get the same instance."""
+        if key not in self._shared:
+            self._shared[key] = make()
+        value: S = self._shared[key]
+        return value
 
 
 # slot -> kind -> "module:factory". A fixed table, not import-time registration: what exists is
@@ -36,12 +54,16 @@ class AdapterContext:
 _REGISTRY: dict[str, dict[str, str]] = {
     "body": {
         "simulated": "adapters.loopback.simulated_inputs:create_body_source",
+        "natnet": "adapters.natnet.client:create",
+        "hololens": "adapters.hololens.subscriber:create",
     },
     "joystick": {
         "simulated": "adapters.loopback.simulated_inputs:create_joystick_source",
+        "spacemouse": "adapters.spacemouse.device:create",
     },
     "robot": {
         "fake": "adapters.loopback.fake_robot:create",
+        "kortex": "adapters.kinova.kortex_robot:create",
     },
 }
 

@@ -70,7 +70,7 @@ def matrix_to_quat(rotation: Mat3) -> Quat:
     else:
         s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
         q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-    q = q / np.linalg.norm(q)
+    q = np.asarray(q / np.linalg.norm(q), dtype=np.float64)
     return q if q[3] >= 0.0 else -q
 
 
@@ -96,7 +96,7 @@ def axis_angle_to_matrix(rotation_vector: object) -> Mat3:
         return np.eye(3)
     k = v / angle
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx)
+    return np.asarray(np.eye(3) + np.sin(angle) * kx + (1.0 - np.cos(angle)) * (kx @ kx), dtype=np.float64)
 
 
 def matrix_to_axis_angle(rotation: Mat3) -> Vec3:

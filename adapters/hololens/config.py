@@ -1,0 +1,67 @@
+"""Configuration of the HoloLens 2 head-pose adapter (``inputs.body.kind: hololens``).
+
+Defined here rather than in ``daemon.config.models`` so that module can import it into the body
+input union without an import cycle; the style is the same (frozen, unknown keys are errors,
+units in key names).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _StrictModel(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class TransformConfig(_StrictModel):
+    """A fixed rigid transform: the child frame's pose in the parent frame.
+
+    ``p_parent = R(quat_xyzw) @ p_child + position_m``. The quaternion is normalised when used;
+    a far-from-unit one is a typo and is rejected.
+    """
+
+    position_m: tuple[float, float, float] = Field(
+        default=(0.0, 0.0, 0.0), description="origin of the child frame in the parent frame [m]"
+    )
+    quat_xyzw: tuple[float, float, float, float] = Field(
+        default=(0.0, 0.0, 0.0, 1.0),
+        description="orientation of the child frame in the parent frame (x, y, z, w)",
+    )
+
+    @model_validator(mode="after")
+    def _quaternion_is_unit(self) -> TransformConfig:
+        norm = math.sqrt(sum(value * value for value in self.quat_xyzw))
+        if abs(norm - 1.0) > 1e-3:
+            raise ValueError(f"quat_xyzw {list(self.quat_xyzw)} has norm {norm:.6f}, expected 1")
+        return self
+
+
+class HoloLensConfig(_StrictModel):
+    """Head pose from a HoloLens 2 app publishing on ``<prefix>/headset/pose`` over Zenoh.
+
+    Frames: the app publishes the head frame in its world W_AR (either axis convention, named in
+    each message); the adapter converts it to the right-handed head frame H (x forward, y left,
+    z up) in W_AR, then hands out ``T_W->E_H = headset_world_in_world * T_W_AR->H *
+    tracked_frame_in_head``.
+    """
+
+    kind: Literal["hololens"] = "hololens"
+    headset_world_in_world: TransformConfig = Field(
+        default_factory=TransformConfig,
+        description="registration: pose of the right-handed headset world W_AR in W (identity: W is W_AR)",
+    )
+    tracked_frame_in_head: TransformConfig | None = Field(
+        default=None,
+        description="pose of the tracked frame E_H in the right-handed head frame H (x forward, y left, "
+        "z up); null: E_H is the head frame",
+    )
+    relocalized_report_s: float = Field(
+        default=2.0,
+        gt=0.0,
+        le=60.0,
+        description="health() reports 'relocalized' for this long after the headset's world moved [s]",
+    )

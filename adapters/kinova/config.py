@@ -1,0 +1,84 @@
+"""Configuration of the Kinova Gen3 robot adapter over Kortex (``robot.adapter.kind: kortex``).
+
+The model repeats the project's config style (``extra="forbid"``, frozen, units in key names)
+instead of importing ``daemon.config.models.StrictModel``: that module imports this one for its
+``RobotAdapterConfig`` union, and the import must not go round in a circle.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
+
+# Kortex processes high-level commands every 25 ms: a faster stream only queues inside the robot.
+KORTEX_MAX_COMMAND_RATE_HZ = 40.0
+
+
+class KortexRobotConfig(BaseModel):
+    """A Kinova Gen3 driven with joint speeds through Kinova's ``kortex_api``.
+
+    Attributes:
+        kind: discriminator of the robot adapter slot.
+        ip_address: the robot's IPv4/IPv6 address (Kinova's factory default 192.168.1.10).
+        username / password: Kortex login (factory default admin / admin).
+        tcp_port: Kortex TCP port of the base client (10000).
+        udp_port: Kortex UDP port of the cyclic feedback client (10001).
+        joint_count: actuators of the arm (Gen3: 7, or 6 for the 6-DOF version).
+        connection_inactivity_timeout_ms: the robot's own watchdog [ms]: it stops motions started by
+            a session silent this long. As low as normal operation allows (the loop talks to the
+            robot every tick, so 500 ms leaves a wide margin).
+        session_inactivity_timeout_ms: the robot closes a session idle this long [ms].
+        command_rate_hz: most joint speed commands sent per second [Hz], at most 40.
+        rpc_timeout_ms: bound on each call on the control path (commands, feedback, stop) [ms].
+        close_step_timeout_s: bound on each step of ``close()`` (close a session, disconnect) [s].
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Literal["kortex"] = "kortex"
+    ip_address: str = Field("192.168.1.10", description="robot address (IPv4 or IPv6)")
+    username: str = Field("admin", min_length=1, description="Kortex user name")
+    password: SecretStr = Field(SecretStr("admin"), description="Kortex password (never logged)")
+    tcp_port: int = Field(10000, ge=1, le=65535, description="Kortex TCP port (BaseClient)")
+    udp_port: int = Field(10001, ge=1, le=65535, description="Kortex UDP port (BaseCyclicClient)")
+    joint_count: int = Field(7, ge=6, le=7, description="actuators of the Gen3 (7, or 6 for the 6-DOF arm)")
+    connection_inactivity_timeout_ms: int = Field(
+        500, ge=100, le=2000, description="robot-side watchdog: a silent session's motion is stopped [ms]"
+    )
+    session_inactivity_timeout_ms: int = Field(
+        60000, ge=1000, le=3_600_000, description="robot closes a session idle this long [ms]"
+    )
+    command_rate_hz: float = Field(
+        KORTEX_MAX_COMMAND_RATE_HZ,
+        gt=0.0,
+        le=KORTEX_MAX_COMMAND_RATE_HZ,
+        description="most joint speed commands per second, whatever the loop rate [Hz]",
+    )
+    rpc_timeout_ms: int = Field(
+        100, ge=5, le=2000, description="bound on each command, feedback and stop call [ms]"
+    )
+    close_step_timeout_s: float = Field(
+        1.0, gt=0.0, le=5.0, description="bound on each close step (session close, disconnect) [s]"
+    )
+
+    @field_validator("ip_address")
+    @classmethod
+    def _is_an_ip_address(cls, value: str) -> str:
+        try:
+            ipaddress.ip_address(value)
+        except ValueError:
+            raise ValueError(f"{value!r} is not an IP address like 192.168.1.10") from None
+        return value
+
+    @model_validator(mode="after")
+    def _ports_differ(self) -> KortexRobotConfig:
+        if self.tcp_port == self.udp_port:
+            raise ValueError(f"tcp_port and udp_port must differ (both {self.tcp_port})")
+        return self
+
+    @property
+    def min_command_interval_s(self) -> float:
+        """Shortest time between two joint speed commands [s]."""
+        return 1.0 / self.command_rate_hz

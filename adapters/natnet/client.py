@@ -1,0 +1,360 @@
+"""The OptiTrack body-pose adapter: one Motive rigid body as a ``BodyPoseSource``.
+
+A reader thread (started in :meth:`NatNetBodySource.open`, joined in :meth:`~NatNetBodySource.close`)
+owns the sockets. It connects (NAT_CONNECT, answered by SERVERINFO with the protocol version),
+asks for the model definitions (to resolve ``rigid_body_name`` to a streaming id, again whenever a
+frame says the tracked models changed), keeps a unicast stream alive, and decodes every datagram.
+A frame in which the chosen body is present *and* tracked becomes a :class:`PoseSample` in W,
+stamped on receipt with the daemon's clock, in a :class:`LatestValue`; the loop reads it with
+:meth:`~NatNetBodySource.latest`. Anything malformed is dropped and counted, never raised.
+
+Transport (see ``transport``): unicast, the default, sends commands from one socket to Motive's
+command port and receives everything on it, frames included; multicast also joins the group on
+the data port.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import selectors
+import socket
+import threading
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from adapters.base import AdapterInitError, LatestValue, PoseSample
+from adapters.natnet.config import NatNetConfig
+from adapters.natnet.frames import Registration, motive_pose_in_world
+from adapters.natnet.packets import (
+    MAX_PACKET_BYTES,
+    FrameOfData,
+    MessageId,
+    ModelDef,
+    NatNetDecodeError,
+    NatNetVersion,
+    ServerInfo,
+    decode_frame_of_data,
+    decode_model_def,
+    decode_server_info,
+    encode_connect,
+    encode_request,
+    split_packet,
+)
+from adapters.natnet.transport import open_command_socket, open_multicast_socket
+from adapters.natnet.wire import OLDEST_SUPPORTED
+from adapters.registry import AdapterContext
+
+logger = logging.getLogger(__name__)
+
+# One byte over the limit: recvfrom() truncates silently, so only a bigger buffer shows an
+# oversized datagram (which split_packet then refuses).
+_RECV_BUFFER_BYTES = MAX_PACKET_BYTES + 1
+_NEVER = -math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class _FrameStatus:
+    """What the last frame said about the chosen body (replaced whole, read under a lock)."""
+
+    receive_time_s: float | None = None
+    body_reason: str | None = None
+
+
+class NatNetBodySource:
+    """One Motive rigid body, in the world frame W.
+
+    ``health()`` reasons: ``closed``, ``no_server`` (no SERVERINFO yet), ``unsupported_version``,
+    ``no_frames`` (none for ``frame_timeout_s``), ``no_model_def`` / ``unknown_body`` (the name is
+    not resolved yet / not in Motive's model definitions), ``missing`` (the body is not in the
+    frame), ``occluded`` (in the frame, tracking flag clear), ``invalid_pose``; None when the last
+    frame gave a sample.
+
+    Args:
+        config: the adapter configuration.
+        now_s: the daemon's monotonic clock [s]; every sample is stamped with it on receipt.
+    """
+
+    def __init__(self, config: NatNetConfig, now_s: Callable[[], float]) -> None:
+        self.config = config
+        self._now_s = now_s
+        registration = config.motive_in_world
+        self._registration = Registration(registration.position_m, registration.quat_xyzw)
+        self._forced_version = (
+            NatNetVersion.parse(config.protocol_version) if config.protocol_version else None
+        )
+        self._server = (config.server_address, config.command_port)
+        self._latest: LatestValue[PoseSample] = LatestValue()
+        self._lock = threading.Lock()
+        self._frame_status = _FrameStatus()
+        self._drop_reasons: Counter[str] = Counter()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._sockets: list[socket.socket] = []
+        # Written by the reader thread only.
+        self.frames_received = 0
+        self.socket_errors = 0
+        self.server_info: ServerInfo | None = None
+        self.model_def: ModelDef | None = None
+        self._ids_by_name: dict[str, int] | None = None
+        self._model_def_wanted = True
+        self._next_connect_s = _NEVER
+        self._next_model_def_s = _NEVER
+        self._next_keepalive_s = _NEVER
+        self._models_changed_holdoff_s = _NEVER
+
+    # -- BodyPoseSource -------------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Bind the sockets and start the reader thread (which connects to Motive)."""
+        if self._thread is not None:
+            return
+        try:
+            config = self.config
+            self._sockets = [open_command_socket(config.local_address, config.socket_timeout_s)]
+            if config.use_multicast:
+                self._sockets.append(
+                    open_multicast_socket(
+                        config.multicast_group,
+                        config.local_address,
+                        config.data_port,
+                        config.socket_timeout_s,
+                    )
+                )
+        except OSError as error:
+            self._close_sockets()
+            raise AdapterInitError(
+                "natnet", f"cannot open sockets on {self.config.local_address}: {error}"
+            ) from error
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="natnet-reader", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop and join the reader thread, tell a unicast server goodbye, close the sockets."""
+        thread = self._thread
+        if thread is None:
+            return
+        self._stop.set()
+        thread.join(timeout=10 * self.config.socket_timeout_s + 1.0)
+        if thread.is_alive():
+            logger.warning("natnet: reader thread did not stop in time")
+        if not self.config.use_multicast and self._sockets:
+            self._send(self._sockets[0], encode_request(MessageId.DISCONNECT))
+        self._close_sockets()
+        self._thread = None
+
+    def latest(self, now_s: float) -> PoseSample | None:
+        """The newest tracked pose (None before the first one); its age is the caller's to judge."""
+        return self._latest.get()
+
+    def health(self, now_s: float) -> str | None:
+        if self._thread is None:
+            return "closed"
+        version = self.natnet_version
+        if version is None:
+            return "no_server"
+        if version < OLDEST_SUPPORTED:
+            return "unsupported_version"
+        with self._lock:
+            status = self._frame_status
+        if status.receive_time_s is None or now_s - status.receive_time_s > self.config.frame_timeout_s:
+            return "no_frames"
+        return status.body_reason
+
+    # -- counters and state ---------------------------------------------------------------------
+
+    @property
+    def natnet_version(self) -> NatNetVersion | None:
+        """The protocol version frames are decoded with (forced by the config, or from SERVERINFO)."""
+        if self._forced_version is not None:
+            return self._forced_version
+        info = self.server_info
+        return None if info is None else info.natnet_version
+
+    @property
+    def packets_dropped(self) -> int:
+        return self._latest.dropped
+
+    @property
+    def samples_received(self) -> int:
+        return self._latest.received
+
+    def counters(self) -> dict[str, int]:
+        """Frames decoded, samples handed out, packets dropped (in total and by reason), socket errors."""
+        with self._lock:
+            reasons = {f"dropped_{reason}": count for reason, count in self._drop_reasons.items()}
+        return {
+            "frames_received": self.frames_received,
+            "samples_received": self.samples_received,
+            "packets_dropped": self.packets_dropped,
+            "socket_errors": self.socket_errors,
+            **reasons,
+        }
+
+    # -- datagram handling (reader thread) ------------------------------------------------------
+
+    def handle_datagram(self, data: bytes, sender_ip: str, receive_time_s: float) -> None:
+        """Process one datagram received at ``receive_time_s`` [s]; never raises.
+
+        The reader thread calls this; a replay may too, from one thread at a time.
+        """
+        if sender_ip != self.config.server_address:
+            self._drop("foreign_sender", f"datagram from {sender_ip}")
+            return
+        try:
+            message_id, payload = split_packet(data)
+            if message_id is MessageId.SERVERINFO:
+                self._on_server_info(decode_server_info(payload))
+            elif message_id in (MessageId.MODELDEF, MessageId.FRAMEOFDATA):
+                version = self.natnet_version
+                if version is None or version < OLDEST_SUPPORTED:
+                    self._drop("no_usable_version", f"{message_id.name} with NatNet version {version}")
+                elif message_id is MessageId.MODELDEF:
+                    self._on_model_def(decode_model_def(payload, version))
+                else:
+                    self._on_frame(decode_frame_of_data(payload, version), receive_time_s)
+            # Responses, message strings and echoed requests carry nothing for this adapter.
+        except NatNetDecodeError as error:
+            self._drop("malformed", str(error))
+        except Exception:  # a bug must not kill the reader thread: count it, log it, go on
+            logger.exception("natnet: error while handling a datagram")
+            self._drop("internal_error", "see the logged traceback")
+
+    def _on_server_info(self, info: ServerInfo) -> None:
+        if info != self.server_info:
+            logger.info(
+                "natnet: %s %s speaks NatNet %s",
+                info.app_name,
+                ".".join(map(str, info.app_version)),
+                info.natnet_version,
+            )
+            if info.natnet_version < OLDEST_SUPPORTED:
+                logger.error(
+                    "natnet: NatNet %s is not supported (need %s or newer)",
+                    info.natnet_version,
+                    OLDEST_SUPPORTED,
+                )
+        self.server_info = info
+        self._next_model_def_s = _NEVER  # ask for the model definitions right away
+
+    def _on_model_def(self, model_def: ModelDef) -> None:
+        self.model_def = model_def
+        self._ids_by_name = model_def.rigid_body_ids_by_name()
+        self._model_def_wanted = False
+
+    def _on_frame(self, frame: FrameOfData, receive_time_s: float) -> None:
+        self.frames_received += 1
+        if frame.tracked_models_changed and receive_time_s >= self._models_changed_holdoff_s:
+            self._models_changed_holdoff_s = receive_time_s + self.config.connect_retry_s
+            self._model_def_wanted = True
+            self._next_model_def_s = _NEVER
+            if self.config.rigid_body_name is not None:
+                # Ids may have been reassigned: hand out nothing by name until the new definitions
+                # say which id the name has now.
+                self._ids_by_name = None
+        reason = self._take_sample(frame, receive_time_s)
+        with self._lock:
+            self._frame_status = _FrameStatus(receive_time_s, reason)
+
+    def _target_id(self) -> int | None:
+        if self.config.rigid_body_id is not None:
+            return self.config.rigid_body_id
+        if self._ids_by_name is None or self.config.rigid_body_name is None:
+            return None
+        return self._ids_by_name.get(self.config.rigid_body_name)
+
+    def _take_sample(self, frame: FrameOfData, receive_time_s: float) -> str | None:
+        """Put the chosen body's pose into the mailbox; return why not, or None if it was put."""
+        body_id = self._target_id()
+        if body_id is None:
+            return "no_model_def" if self._ids_by_name is None else "unknown_body"
+        body = frame.rigid_body(body_id)
+        if body is None:
+            return "missing"
+        if not body.tracking_valid:
+            return "occluded"
+        try:
+            position, quat = motive_pose_in_world(body.position_m, body.quat_xyzw, self._registration)
+        except ValueError as error:
+            self._drop("invalid_pose", str(error))
+            return "invalid_pose"
+        self._latest.put(PoseSample(position, quat, receive_time_s, frame.timestamp_s, frame.frame_number))
+        return None
+
+    def _drop(self, reason: str, detail: str) -> None:
+        self._latest.count_dropped()
+        with self._lock:
+            self._drop_reasons[reason] += 1
+            first = self._drop_reasons[reason] == 1
+        # The first of each kind is worth a warning; a flood of them is not worth a log line each.
+        logger.log(
+            logging.WARNING if first else logging.DEBUG, "natnet: dropped a packet (%s): %s", reason, detail
+        )
+
+    # -- sockets and the reader thread ----------------------------------------------------------
+
+    def _close_sockets(self) -> None:
+        for sock in self._sockets:
+            sock.close()
+        self._sockets = []
+
+    def _send(self, sock: socket.socket, packet: bytes) -> None:
+        try:
+            sock.sendto(packet, self._server)
+        except OSError as error:
+            self.socket_errors += 1
+            logger.debug("natnet: send to %s failed: %s", self._server, error)
+
+    def _send_due_requests(self, now_s: float) -> None:
+        command_socket = self._sockets[0]
+        with self._lock:
+            last_frame_s = self._frame_status.receive_time_s
+        # Connect until frames flow; reconnecting also recovers from a Motive restart, which
+        # forgets its unicast clients.
+        frames_flow = last_frame_s is not None and now_s - last_frame_s <= self.config.connect_retry_s
+        if (self.server_info is None or not frames_flow) and now_s >= self._next_connect_s:
+            self._send(command_socket, encode_connect())
+            self._next_connect_s = now_s + self.config.connect_retry_s
+        if self.natnet_version is not None and self._model_def_wanted and now_s >= self._next_model_def_s:
+            self._send(command_socket, encode_request(MessageId.REQUEST_MODELDEF))
+            self._next_model_def_s = now_s + self.config.connect_retry_s
+        if not self.config.use_multicast and self.server_info is not None and now_s >= self._next_keepalive_s:
+            self._send(command_socket, encode_request(MessageId.KEEPALIVE))
+            self._next_keepalive_s = now_s + self.config.keepalive_interval_s
+
+    def _receive(self, sock: socket.socket) -> None:
+        try:
+            data, address = sock.recvfrom(_RECV_BUFFER_BYTES)
+        except (BlockingIOError, TimeoutError):
+            return
+        except OSError as error:  # e.g. Windows reports an ICMP port-unreachable here
+            self.socket_errors += 1
+            logger.debug("natnet: receive failed: %s", error)
+            self._stop.wait(self.config.socket_timeout_s)
+            return
+        self.handle_datagram(data, str(address[0]), self._now_s())
+
+    def _run(self) -> None:
+        selector = selectors.DefaultSelector()
+        for sock in self._sockets:
+            selector.register(sock, selectors.EVENT_READ)
+        try:
+            while not self._stop.is_set():
+                try:
+                    self._send_due_requests(self._now_s())
+                    for key, _ in selector.select(self.config.socket_timeout_s):
+                        self._receive(key.fileobj)  # type: ignore[arg-type]
+                except Exception:  # nothing may end this thread but close()
+                    logger.exception("natnet: reader thread error")
+                    self._stop.wait(self.config.socket_timeout_s)
+        finally:
+            selector.close()
+
+
+def create(config: NatNetConfig, context: AdapterContext) -> NatNetBodySource:
+    """Registry factory for ``inputs.body.kind: natnet``."""
+    if not isinstance(config, NatNetConfig):
+        raise AdapterInitError("natnet", f"expected a NatNetConfig, got {type(config).__name__}")
+    return NatNetBodySource(config, context.now_s)

@@ -1,0 +1,159 @@
+"""The ``bodylink`` command line.
+
+    bodylink run [--config PATH] [--mode joystick|body|dual] [--clock real|sim] [--duration S]
+                 [--summary PATH]
+    bodylink check-config [--config PATH]
+
+Exit status: 0 on success, 2 for a bad config or bad arguments, 1 when the daemon cannot start or fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+from collections.abc import Coroutine
+from typing import Any
+
+import yaml
+
+from adapters.base import AdapterError
+from daemon.clock import Clock, MonotonicClock, SimulatedClock
+from daemon.config import Config, ConfigError, load_config
+from daemon.output.zenoh_session import ZenohError
+from daemon.report import summary_document, summary_table, target_line, write_summary
+from daemon.task.trial import TargetResult
+
+EXIT_FAILURE = 1
+EXIT_CONFIG = 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bodylink", description="Body-to-robot virtual link teleoperation daemon"
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="run the daemon")
+    run.add_argument("--config", help="YAML config (default: the built-in loopback config)")
+    run.add_argument("--mode", choices=("joystick", "body", "dual"), help="override control.mode")
+    run.add_argument(
+        "--clock",
+        choices=("real", "sim"),
+        default="real",
+        help="real: monotonic time; sim: simulated time, as fast as possible (default: real)",
+    )
+    run.add_argument("--duration", type=float, help="stop after this many seconds of daemon time")
+    run.add_argument("--summary", help="write the trial's results as JSON to this file")
+    check = commands.add_parser("check-config", help="validate a config and print the effective one")
+    check.add_argument("--config", help="YAML config (default: the built-in loopback config)")
+    return parser
+
+
+def _run_async(coroutine: Coroutine[Any, Any, Any]) -> Any:
+    try:
+        import uvloop
+    except ImportError:  # uvloop is optional on platforms without it
+        return asyncio.run(coroutine)
+    return uvloop.run(coroutine)
+
+
+def _check_config(config: Config) -> int:
+    print(yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False), end="")
+    return 0
+
+
+def _run(config: Config, args: argparse.Namespace) -> int:
+    from daemon.runtime import Daemon  # imported here: check-config needs neither Pinocchio nor Zenoh
+
+    if args.duration is not None and args.duration <= 0:
+        print("bodylink: --duration must be > 0", file=sys.stderr)
+        return EXIT_CONFIG
+    clock: Clock = SimulatedClock() if args.clock == "sim" else MonotonicClock(config.loop.spin_s)
+    interactive = sys.stdout.isatty()
+    status_every_s = 1.0 if interactive else 5.0
+    with Daemon(config, clock) as daemon:
+        pipeline = daemon.pipeline
+        total = 2 * config.task.sphere_targets
+
+        def reached(result: TargetResult) -> None:
+            print(("\r" if interactive else "") + target_line(result, total), flush=True)
+
+        pipeline.on_target_reached.append(reached)
+        next_status_s = [clock.now()]
+
+        def status(now_s: float) -> None:
+            if now_s < next_status_s[0]:
+                return
+            next_status_s[0] = now_s + status_every_s
+            print(_status_line(daemon, now_s), end="\r" if interactive else "\n", flush=True)
+
+        async def main() -> None:
+            loop = asyncio.get_running_loop()
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(signum, daemon.request_stop)
+            await daemon.run(args.duration, until_trial_done=args.clock == "sim", on_tick=status)
+
+        _run_async(main())
+        if interactive:
+            print()
+        results = (
+            [] if pipeline.trial is None else pipeline.trial.results + pipeline.trial.unreached(clock.now())
+        )
+        print(summary_table(pipeline.mode, results))
+        stats = daemon.stats
+        print(f"ticks {stats.ticks}, missed ticks {stats.missed_ticks}, daemon time {clock.now():.1f} s")
+        if args.summary:
+            extra = {
+                "clock": args.clock,
+                "ticks": stats.ticks,
+                "missed_ticks": stats.missed_ticks,
+                "seed": config.simulated_operator.seed,
+            }
+            write_summary(args.summary, summary_document(pipeline.mode, config.robot.model, results, extra))
+    return 0
+
+
+def _status_line(daemon: Any, now_s: float) -> str:
+    state = daemon.pipeline.last_state
+    if state is None:
+        return f"[{now_s:8.1f} s] starting"
+    import numpy as np
+
+    target = "no target"
+    if state.target is not None:
+        distance = np.linalg.norm(
+            np.subtract(state.effector_position_in_world, state.target.position_in_world)
+        )
+        total = 2 * daemon.config.task.sphere_targets
+        target = f"target {state.target.index + 1}/{total} at {100 * distance:5.1f} cm"
+    reasons = f" ({', '.join(state.reasons)})" if state.reasons else ""
+    return (
+        f"[{now_s:8.1f} s] {state.mode:<8} {state.status:<8} {target}  "
+        f"ticks {daemon.stats.ticks} missed {daemon.stats.missed_ticks}{reasons}"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``bodylink`` console script."""
+    args = _parser().parse_args(argv)
+    try:
+        config = load_config(args.config)
+        if getattr(args, "mode", None):
+            config = config.model_copy(
+                update={"control": config.control.model_copy(update={"mode": args.mode})}
+            )
+    except ConfigError as error:
+        print(f"bodylink: invalid config\n{error}", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.command == "check-config":
+        return _check_config(config)
+    try:
+        return _run(config, args)
+    except (AdapterError, ZenohError, ValueError) as error:
+        print(f"bodylink: cannot run: {error}", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

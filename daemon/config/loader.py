@@ -1,0 +1,135 @@
+"""Load a YAML config into :class:`~daemon.config.models.Config`, or fail with a precise message.
+
+Every error names the file, the key path, the value found and what is allowed, for example::
+
+    config.yaml: control.gain_per_s = -1: must be greater than 0
+
+Duplicate keys are errors too (PyYAML would silently keep the last one).
+"""
+
+from __future__ import annotations
+
+import typing
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from daemon.config.models import Config
+
+
+class ConfigError(Exception):
+    """A config that cannot be used; ``problems`` holds one line per problem."""
+
+    def __init__(self, source: str, problems: list[str]) -> None:
+        self.source = source
+        self.problems = problems
+        super().__init__("\n".join(f"{source}: {problem}" for problem in problems))
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """A safe loader that refuses duplicate keys."""
+
+
+def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    mapping: dict[Any, Any] = {}
+    for key_node, value_node in node.value:
+        key = loader.construct_object(key_node)
+        if key in mapping:
+            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+        mapping[key] = loader.construct_object(value_node, deep=True)
+    return mapping
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def _fields_at(path: tuple[str | int, ...]) -> tuple[tuple[str | int, ...], list[str] | None]:
+    """Walk the model classes along a pydantic error location.
+
+    Returns the location without the discriminator tags pydantic inserts for tagged unions, and the
+    field names allowed at the end of the path (None when the path does not end in a model).
+    """
+    model: type[BaseModel] | None = Config
+    clean: list[str | int] = []
+    pending_union: list[type[BaseModel]] = []
+    for part in path:
+        if pending_union and isinstance(part, str):
+            tagged = [m for m in pending_union if _kind_of(m) == part]
+            pending_union = []
+            if tagged:
+                model = tagged[0]
+                continue
+        if model is None or not isinstance(part, str) or part not in model.model_fields:
+            clean.append(part)
+            model = None
+            continue
+        clean.append(part)
+        annotation = model.model_fields[part].annotation
+        models = _models_in(annotation)
+        model = models[0] if len(models) == 1 else None
+        pending_union = models if len(models) > 1 else []
+        if len(models) == 1 and _kind_of(models[0]) is not None:
+            pending_union = models
+    return tuple(clean), (sorted(model.model_fields) if model is not None else None)
+
+
+def _models_in(annotation: Any) -> list[type[BaseModel]]:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    found: list[type[BaseModel]] = []
+    for arg in typing.get_args(annotation):
+        found.extend(_models_in(arg))
+    return found
+
+
+def _kind_of(model: type[BaseModel]) -> str | None:
+    field = model.model_fields.get("kind")
+    return None if field is None else str(field.default)
+
+
+def _describe(error: Any) -> str:
+    loc, _ = _fields_at(tuple(error["loc"]))
+    _, allowed = _fields_at(tuple(error["loc"][:-1]))
+    key = ".".join(str(part) for part in loc) or "(top level)"
+    value = error.get("input")
+    message = str(error["msg"]).replace("Input should be", "must be").replace("Value error, ", "")
+    if error["type"] == "extra_forbidden":
+        return f"{key}: unknown key (value {value!r}); allowed here: {', '.join(allowed or [])}"
+    if error["type"] == "missing":
+        return f"{key}: missing; {message}"
+    if error["type"] == "union_tag_invalid" or error["type"] == "union_tag_not_found":
+        return f"{key}: {message}"
+    return f"{key} = {value!r}: {message}"
+
+
+def parse_config(data: Any, source: str = "<config>") -> Config:
+    """Validate an already-parsed mapping; raise :class:`ConfigError` naming ``source``."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(source, [f"(top level) = {data!r}: must be a mapping of sections"])
+    try:
+        return Config.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(source, [_describe(e) for e in error.errors()]) from None
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Load and validate ``path``; ``None`` gives the built-in defaults (the loopback backend)."""
+    if path is None:
+        return Config()
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as error:
+        raise ConfigError(source, [f"cannot read the file: {error.strerror or error}"]) from None
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(error, "problem", None) or str(error)
+        raise ConfigError(source, [f"YAML syntax error at {where}{problem}"]) from None
+    return parse_config(data, source)

@@ -1,0 +1,203 @@
+"""Configuration models. Units are in the key names; every safety-relevant key has explicit bounds.
+
+The defaults *are* the loopback configuration: ``config.yaml`` at the top of the repository spells
+them out, and a test keeps the two equal. Unknown keys are errors (``extra="forbid"``), so a typo
+never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+# Adapter config models import only pydantic: choosing an adapter by name imports no vendor library.
+from adapters.hololens.config import HoloLensConfig
+from adapters.kinova.config import KortexRobotConfig
+from adapters.natnet.config import NatNetConfig
+from adapters.spacemouse.config import SpaceMouseConfig
+
+ControlMode = Literal["joystick", "body", "dual"]
+RobotModelName = Literal["gen3", "jaco2"]
+SIGNED_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+
+
+class StrictModel(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class LoopConfig(StrictModel):
+    rate_hz: float = Field(200.0, ge=10.0, le=2000.0, description="control loop rate [Hz]")
+    spin_s: float = Field(
+        0.0005, ge=0.0, le=0.005, description="spin this long before each tick instead of sleeping [s]"
+    )
+    max_dt_s: float = Field(
+        0.05, gt=0.0, le=0.5, description="longest step the integrators accept after a late tick [s]"
+    )
+
+
+class ControlConfig(StrictModel):
+    mode: ControlMode = Field("dual", description="joystick | body | dual (the paper's three modes)")
+    gain_per_s: float = Field(0.5, gt=0.0, le=5.0, description="resolved-rate gain k [1/s]")
+    damping: float = Field(
+        0.02, ge=0.0, le=1.0, description="damping of the pseudo-inverse (lambda, in twist units)"
+    )
+    joint_speed_limit_rad_s: float = Field(
+        0.5, gt=0.0, le=1.4, description="cap on every joint speed, below the model's limits [rad/s]"
+    )
+    cartesian_speed_limit_m_s: float = Field(
+        0.15, gt=0.0, le=0.5, description="cap on the effector's linear speed [m/s]"
+    )
+    angular_speed_limit_rad_s: float = Field(
+        0.5, gt=0.0, le=1.74, description="cap on the effector's angular speed [rad/s]"
+    )
+    joint_limit_margin_rad: float = Field(
+        0.1, ge=0.05, le=0.5, description="motion toward a joint limit stops this far from it [rad]"
+    )
+
+
+class FakeRobotConfig(StrictModel):
+    """The loopback arm: integrates the commanded joint velocities."""
+
+    kind: Literal["fake"] = "fake"
+    lag_s: float = Field(0.03, ge=0.0, le=1.0, description="first-order lag of the joint velocity loop [s]")
+    latency_s: float = Field(0.01, ge=0.0, le=0.5, description="command transport delay [s]")
+
+
+RobotAdapterConfig = Annotated[FakeRobotConfig | KortexRobotConfig, Field(discriminator="kind")]
+
+
+class RobotConfig(StrictModel):
+    model: RobotModelName = Field("gen3", description="gen3 (7-DOF, default) | jaco2 (6-DOF)")
+    start_joint_positions_deg: tuple[float, ...] | None = Field(
+        None, description="initial joint angles of the fake robot [deg], joint_1 first; None: the model's own"
+    )
+    adapter: RobotAdapterConfig = Field(default_factory=FakeRobotConfig)
+
+
+class SimulatedBodyConfig(StrictModel):
+    """Body pose from the simulated operator (thorax marker)."""
+
+    kind: Literal["simulated"] = "simulated"
+
+
+class SimulatedJoystickConfig(StrictModel):
+    """Joystick deflection from the simulated operator's hand."""
+
+    kind: Literal["simulated"] = "simulated"
+
+
+BodyInputConfig = Annotated[SimulatedBodyConfig | NatNetConfig | HoloLensConfig, Field(discriminator="kind")]
+JoystickInputConfig = Annotated[SimulatedJoystickConfig | SpaceMouseConfig, Field(discriminator="kind")]
+
+
+class JoystickMappingConfig(StrictModel):
+    """From device deflection (about -1..1 per axis) to a velocity in W."""
+
+    gain_m_s: float = Field(
+        0.2, gt=0.0, le=0.5, description="speed of the desired point at full deflection [m/s]"
+    )
+    deadband: float = Field(0.08, ge=0.0, lt=0.5, description="deflection below this is zero [fraction]")
+    axes_in_world: tuple[str, str, str] = Field(
+        ("+x", "+y", "+z"), description="world axis of the device's x, y and z, each one of +x -x +y -y +z -z"
+    )
+
+    @field_validator("axes_in_world")
+    @classmethod
+    def _axes_are_a_signed_permutation(cls, axes: tuple[str, str, str]) -> tuple[str, str, str]:
+        for axis in axes:
+            if axis not in SIGNED_AXES:
+                raise ValueError(f"{axis!r} is not one of {' '.join(SIGNED_AXES)}")
+        if len({axis[1] for axis in axes}) != 3:
+            raise ValueError(f"{list(axes)} must name each of x, y and z once")
+        return axes
+
+
+class InputsConfig(StrictModel):
+    body: BodyInputConfig = Field(default_factory=SimulatedBodyConfig)
+    joystick: JoystickInputConfig = Field(default_factory=SimulatedJoystickConfig)
+    joystick_mapping: JoystickMappingConfig = Field(default_factory=JoystickMappingConfig)
+    body_timeout_s: float = Field(
+        0.1, gt=0.0, le=1.0, description="a body sample older than this is not used; the link holds [s]"
+    )
+    joystick_timeout_s: float = Field(
+        0.1, gt=0.0, le=1.0, description="a joystick value older than this counts as zero [s]"
+    )
+
+
+class SimulatedOperatorConfig(StrictModel):
+    """The simulated participant of the loopback backend (see adapters/loopback/operator.py)."""
+
+    seed: int = Field(1, ge=0, description="random seed: same seed, same run")
+    thorax_offset_from_effector_m: tuple[float, float, float] = Field(
+        (0.94, 0.25, 0.19), description="thorax marker position minus the effector's start position, in W [m]"
+    )
+    reaction_time_s: tuple[float, float] = Field(
+        (0.25, 0.45), description="range of the delay before reacting to a new target [s]"
+    )
+    visual_delay_s: float = Field(0.1, ge=0.0, le=0.5, description="delay of the visuomotor feedback [s]")
+    body_gain_per_s: float = Field(4.0, gt=0.0, le=20.0, description="how briskly the body corrects [1/s]")
+    body_angular_speed_limit_rad_s: float = Field(0.8, gt=0.0, le=3.0)
+    body_step_speed_limit_m_s: float = Field(0.25, gt=0.0, le=1.0)
+    body_step_range_m: float = Field(0.25, gt=0.0, le=0.6, description="how far the thorax may lean/step [m]")
+    joystick_full_deflection_error_m: float = Field(
+        0.05, gt=0.0, le=0.5, description="error at which the hand pushes the joystick fully [m]"
+    )
+    sway_rad: float = Field(0.003, ge=0.0, le=0.05, description="amplitude of postural sway [rad]")
+    sway_m: float = Field(0.002, ge=0.0, le=0.05, description="amplitude of translational sway [m]")
+
+    @model_validator(mode="after")
+    def _reaction_range_ordered(self) -> SimulatedOperatorConfig:
+        low, high = self.reaction_time_s
+        if not 0.0 <= low <= high <= 2.0:
+            raise ValueError(f"reaction_time_s {list(self.reaction_time_s)} must be 0 <= low <= high <= 2")
+        return self
+
+
+class TaskConfig(StrictModel):
+    """The paper's positioning task: a center and points on a sphere, one target at a time."""
+
+    enabled: bool = Field(True, description="run the trial of targets")
+    sphere_radius_m: float = Field(0.15, gt=0.0, le=0.5)
+    sphere_targets: int = Field(15, ge=1, le=200, description="points on the sphere (Fibonacci lattice)")
+    tolerance_m: float = Field(
+        0.02, gt=0.0, le=0.2, description="reached when the effector is this close [m]"
+    )
+    dwell_s: float = Field(1.0, ge=0.0, le=10.0, description="... for this long without leaving [s]")
+
+
+class ZenohConfig(StrictModel):
+    enabled: bool = Field(True, description="open a Zenoh session and publish the state")
+    prefix: str = Field("bodylink", pattern=r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$")
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: tuple[str, ...] = Field(("tcp/127.0.0.1:7447",), description="endpoints to listen on")
+    connect: tuple[str, ...] = Field((), description="endpoints to connect to")
+    multicast_scouting: bool = Field(False, description="off: peers are found through the endpoints only")
+    state_rate_hz: float | None = Field(
+        None, gt=0.0, le=2000.0, description="publish rate of bodylink/state [Hz]; null: every tick"
+    )
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints_have_a_protocol(cls, endpoints: tuple[str, ...]) -> tuple[str, ...]:
+        for endpoint in endpoints:
+            protocol, sep, address = endpoint.partition("/")
+            if (
+                not sep
+                or protocol not in ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws")
+                or not address
+            ):
+                raise ValueError(f"{endpoint!r} is not a Zenoh endpoint like tcp/127.0.0.1:7447")
+        return endpoints
+
+
+class Config(StrictModel):
+    """The whole daemon configuration (the defaults are the loopback backend)."""
+
+    loop: LoopConfig = Field(default_factory=LoopConfig)
+    control: ControlConfig = Field(default_factory=ControlConfig)
+    robot: RobotConfig = Field(default_factory=RobotConfig)
+    inputs: InputsConfig = Field(default_factory=InputsConfig)
+    simulated_operator: SimulatedOperatorConfig = Field(default_factory=SimulatedOperatorConfig)
+    task: TaskConfig = Field(default_factory=TaskConfig)
+    zenoh: ZenohConfig = Field(default_factory=ZenohConfig)

@@ -1,0 +1,48 @@
+"""Every Zenoh key expression of bodylink, in one place (never build key strings elsewhere).
+
+All keys live under a configurable prefix, ``bodylink`` by default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+COMMANDS = ("arm", "disarm", "stop", "reattach", "mode")
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions under ``prefix``.
+
+    Attributes:
+        prefix: the common first chunk(s), for example ``bodylink`` or ``lab2/bodylink``.
+    """
+
+    prefix: str = "bodylink"
+
+    @property
+    def state(self) -> str:
+        """The daemon's state, one JSON message per tick (``protocol.state.StateMessage``)."""
+        return f"{self.prefix}/state"
+
+    def command(self, name: str) -> str:
+        """Queryable of one operator command (``arm``, ``stop``, ...)."""
+        if name not in COMMANDS:
+            raise ValueError(f"unknown command {name!r}; known: {', '.join(COMMANDS)}")
+        return f"{self.prefix}/cmd/{name}"
+
+    @property
+    def headset_pose(self) -> str:
+        """Head pose published by the AR headset app."""
+        return f"{self.prefix}/headset/pose"
+
+    @property
+    def headset_alive(self) -> str:
+        """Liveliness token declared by a connected headset app."""
+        return f"{self.prefix}/headset/alive"
+
+    def bridged_input(self, slot: str, name: str = "default") -> str:
+        """Samples of an input adapter running as a bridge process (``slot`` is body or joystick)."""
+        if slot not in ("body", "joystick"):
+            raise ValueError(f"unknown input slot {slot!r}; known: body, joystick")
+        return f"{self.prefix}/input/{slot}/{name}"

@@ -1,0 +1,393 @@
+"""The SpaceMouse adapter, end to end through pyspacemouse's own report parser.
+
+Only the lowest HID layer is a stand-in (tests/spacemouse_fakes.py: what easyhid would return),
+so real SpaceMouse Compact report bytes go through pyspacemouse's ``SpaceMouseDevice`` and the
+adapter's drain and health logic. Health timing runs on a simulated clock; the thread tests wait
+for the reader with a short bounded poll. No libhidapi is needed.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+from pydantic import ValidationError
+
+pytest.importorskip("pyspacemouse", reason="the spacemouse extra is not installed (pip install pyspacemouse)")
+
+from spacemouse_fakes import (
+    StandInHidBus,
+    StandInHidDevice,
+    button_report,
+    rotation_report,
+    translation_report,
+)
+
+from adapters.base import AdapterInitError, AdapterUnavailable, JoystickSource
+from adapters.registry import AdapterContext
+from adapters.spacemouse.config import SpaceMouseConfig
+from adapters.spacemouse.device import SpaceMouseSource, create
+from daemon.clock import SimulatedClock
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float = 2.0) -> None:
+    """Wait for the reader thread, bounded (the only wall-clock waiting in these tests)."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError("the reader did not get there in time")
+        time.sleep(0.001)
+
+
+class Rig:
+    """A stand-in bus with one Compact, a simulated clock and an adapter on them."""
+
+    def __init__(
+        self, *, start_reader: bool, device: StandInHidDevice | None = None, **config: object
+    ) -> None:
+        self.clock = SimulatedClock(start_s=100.0)
+        self.device = device or StandInHidDevice()
+        self.bus = StandInHidBus(self.device)
+        self.config = SpaceMouseConfig.model_validate(config)
+        self.source = SpaceMouseSource(
+            self.config,
+            AdapterContext(now_s=self.clock.now),
+            enumerate_hid=self.bus.enumerate,
+            start_reader=start_reader,
+        )
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def send_and_drain(self, *reports: bytes) -> int:
+        self.device.send(*reports)
+        return self.source.poll_once()
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    rig = Rig(start_reader=False)
+    rig.source.open()
+    yield rig
+    rig.source.close()
+
+
+@pytest.fixture
+def threaded() -> Iterator[Rig]:
+    rig = Rig(start_reader=True)
+    rig.source.open()
+    yield rig
+    rig.source.close()
+
+
+# ---------------------------------------------------------------- report bytes -> deflection, buttons
+
+
+def test_translation_report_gives_hid_z_up_deflection(rig: Rig) -> None:
+    # Raw HID: right, toward the user, pressed down. HID_Z_UP: x right, y forward, z up.
+    assert rig.send_and_drain(translation_report(350, 175, 350)) == 1
+    sample = rig.source.latest(rig.now())
+    assert sample is not None
+    assert_allclose(sample.deflection, [1.0, -0.5, -1.0])
+    assert sample.buttons == (False, False)
+    assert sample.receive_time_s == rig.now()
+    assert rig.device.nonblocking  # opened as pyspacemouse.open() would
+
+
+def test_pull_up_and_push_away_are_positive(rig: Rig) -> None:
+    rig.send_and_drain(translation_report(-70, -350, -35))
+    sample = rig.source.latest(rig.now())
+    assert sample is not None
+    assert_allclose(sample.deflection, [-0.2, 1.0, 0.1])
+
+
+@pytest.mark.parametrize(
+    ("left", "right", "expected"),
+    [
+        (True, False, (True, False)),
+        (False, True, (False, True)),
+        (True, True, (True, True)),
+        (False, False, (False, False)),
+    ],
+)
+def test_both_buttons_are_exposed(rig: Rig, left: bool, right: bool, expected: tuple[bool, bool]) -> None:
+    rig.send_and_drain(translation_report(35, 0, 0), button_report(left=left, right=right))
+    sample = rig.source.latest(rig.now())
+    assert sample is not None
+    assert sample.buttons == expected
+    assert_allclose(sample.deflection, [0.1, 0.0, 0.0])  # a button report leaves the translation alone
+
+
+def test_rotation_is_ignored_but_refreshes_the_stamp(rig: Rig) -> None:
+    rig.send_and_drain(translation_report(0, 0, -175))
+    rig.clock.advance(0.008)
+    rig.send_and_drain(rotation_report(300, -300, 300))
+    sample = rig.source.latest(rig.now())
+    assert sample is not None
+    assert_allclose(sample.deflection, [0.0, 0.0, 0.5])
+    assert sample.receive_time_s == rig.now()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.tuples(*[st.integers(-32768, 32767)] * 3))
+def test_any_int16_translation_maps_to_clipped_raw_over_350(raw: tuple[int, int, int]) -> None:
+    rig = Rig(start_reader=False)
+    rig.source.open()
+    try:
+        rig.send_and_drain(translation_report(*raw))
+        sample = rig.source.latest(rig.now())
+        assert sample is not None
+        x, y, z = raw
+        assert_allclose(sample.deflection, np.clip([x / 350, -y / 350, -z / 350], -1.0, 1.0))
+        assert np.all(np.abs(sample.deflection) <= 1.0)
+    finally:
+        rig.source.close()
+
+
+def test_a_burst_is_drained_in_one_poll_and_the_newest_wins(rig: Rig) -> None:
+    reports = [translation_report(i, 0, 0) for i in range(1, 101)]
+    assert rig.send_and_drain(*reports) == 100
+    assert rig.device.pending == 0
+    sample = rig.source.latest(rig.now())
+    assert sample is not None
+    assert_allclose(sample.deflection, [100 / 350, 0.0, 0.0])
+    assert rig.source.received == 1  # one sample per drain, not one per report
+
+
+def test_a_report_the_parser_chokes_on_is_dropped_and_counted() -> None:
+    rig = Rig(start_reader=False, device=StandInHidDevice(pad_to_buffer=False))
+    rig.source.open()
+    try:
+        # A one-byte "button" report: pyspacemouse indexes byte 1 without a length check.
+        assert rig.send_and_drain(b"\x03", translation_report(0, 70, 0)) == 1
+        assert rig.source.dropped == 1
+        sample = rig.source.latest(rig.now())
+        assert sample is not None
+        assert_allclose(sample.deflection, [0.0, -0.2, 0.0])
+        assert rig.source.health(rig.now()) is None
+    finally:
+        rig.source.close()
+
+
+# ---------------------------------------------------------------- health: rest, stuck, unplugged
+
+
+def test_silence_at_rest_is_not_a_fault(rig: Rig) -> None:
+    assert rig.source.latest(rig.now()) is None
+    assert rig.source.health(rig.now()) is None
+    rig.send_and_drain(translation_report(100, 0, 0), translation_report(0, 0, 0), button_report(left=True))
+    rig.clock.advance(60.0)
+    assert rig.source.health(rig.now()) is None  # zero deflection (a held button) may stay silent
+
+
+def test_a_non_zero_value_that_is_not_refreshed_is_stuck(rig: Rig) -> None:
+    rig.send_and_drain(translation_report(0, 0, 200))
+    rig.clock.advance(0.09)
+    assert rig.source.health(rig.now()) is None
+    rig.clock.advance(0.02)
+    assert rig.source.health(rig.now()) == "stuck"
+    rig.send_and_drain(translation_report(0, 0, 200))  # the same value, repeated: fresh again
+    assert rig.source.health(rig.now()) is None
+    rig.clock.advance(0.2)
+    rig.send_and_drain(translation_report(0, 0, 0))  # released
+    assert rig.source.health(rig.now()) is None
+
+
+def test_unplug_mid_motion_stops_the_old_deflection(rig: Rig) -> None:
+    rig.send_and_drain(translation_report(350, 0, 0))
+    assert rig.source.latest(rig.now()) is not None
+    rig.device.send(translation_report(340, 0, 0))  # queued but never read: the device goes first
+    rig.bus.unplug(rig.device)
+    assert rig.source.poll_once() == 0
+    assert rig.source.health(rig.now()) == "unplugged"
+    assert rig.source.latest(rig.now()) is None
+    assert rig.device.closed == 1
+    assert rig.source.unplugs == 1
+
+
+def test_reconnection_is_rate_limited_and_never_revives_the_old_value(rig: Rig) -> None:
+    rig.send_and_drain(translation_report(0, -350, 0))
+    rig.bus.unplug(rig.device)
+    rig.source.poll_once()
+    enumerations = rig.bus.enumerations
+    for _ in range(50):  # the clock does not move: no new attempt
+        rig.source.poll_once()
+    assert rig.bus.enumerations == enumerations
+    rig.clock.advance(1.0)
+    rig.source.poll_once()  # one attempt, nothing plugged
+    assert rig.bus.enumerations == enumerations + 1
+    assert rig.source.health(rig.now()) == "unplugged"
+
+    replugged = rig.bus.plug(StandInHidDevice(path="hidraw-standin-1"))
+    rig.clock.advance(0.5)
+    rig.source.poll_once()
+    assert rig.source.health(rig.now()) == "unplugged"  # still within the interval
+    rig.clock.advance(0.5)
+    rig.source.poll_once()
+    assert rig.source.health(rig.now()) is None
+    assert rig.source.reconnect_attempts == 2
+    assert rig.source.latest(rig.now()) is None  # the pre-unplug deflection is gone for good
+    rig.clock.advance(0.001)
+    assert rig.source.poll_once() == 0  # reconnected but at rest: silent
+    replugged.send(translation_report(0, 0, 35))
+    rig.source.poll_once()
+    sample = rig.source.latest(rig.now())
+    assert sample is not None
+    assert_allclose(sample.deflection, [0.0, 0.0, -0.1])
+
+
+# ---------------------------------------------------------------- the reader thread
+
+
+def test_thread_reads_reports_end_to_end(threaded: Rig) -> None:
+    assert isinstance(threaded.source, JoystickSource)
+    threaded.device.send(
+        translation_report(175, 0, 0), rotation_report(10, 10, 10), button_report(right=True)
+    )
+    wait_until(lambda: threaded.source.reports_processed >= 3)
+    sample = threaded.source.latest(threaded.now())
+    assert sample is not None
+    assert_allclose(sample.deflection, [0.5, 0.0, 0.0])
+    assert sample.buttons == (False, True)
+    assert sample.receive_time_s == threaded.now()
+    assert threaded.source.health(threaded.now()) is None
+
+
+def test_thread_keeps_up_with_a_backlog(threaded: Rig) -> None:
+    threaded.device.send(*[translation_report(0, i % 350, 0) for i in range(1000)])
+    wait_until(lambda: threaded.source.reports_processed >= 1000)
+    assert threaded.device.pending == 0
+    sample = threaded.source.latest(threaded.now())
+    assert sample is not None
+    assert_allclose(sample.deflection, [0.0, -(999 % 350) / 350, 0.0])
+
+
+def test_thread_unplug_mid_motion_then_stuck_is_not_reported(threaded: Rig) -> None:
+    threaded.device.send(translation_report(0, 0, -350))
+    wait_until(lambda: threaded.source.reports_processed >= 1)
+    threaded.bus.unplug(threaded.device)
+    wait_until(lambda: threaded.source.health(threaded.now()) == "unplugged")
+    assert threaded.source.latest(threaded.now()) is None
+    threaded.clock.advance(0.5)  # long past stuck_timeout_s: still unplugged, not stuck
+    assert threaded.source.health(threaded.now()) == "unplugged"
+    threaded.bus.plug(StandInHidDevice(path="hidraw-standin-1"))
+    threaded.clock.advance(0.5)
+    wait_until(lambda: threaded.source.health(threaded.now()) is None)
+    assert threaded.source.latest(threaded.now()) is None
+
+
+def test_close_stops_the_thread_and_closes_the_device(threaded: Rig) -> None:
+    threaded.source.close()
+    threaded.source.close()
+    assert threaded.device.closed == 1
+    assert threaded.source.health(threaded.now()) == "closed"
+
+
+# ---------------------------------------------------------------- opening and failing to
+
+
+def test_device_name_and_index_select_the_device() -> None:
+    rig = Rig(start_reader=False, device_name="SpaceMouseCompact", device_index=1)
+    other = rig.bus.plug(StandInHidDevice(path="hidraw-standin-1"))
+    rig.source.open()
+    try:
+        assert other.opened == 1 and rig.device.opened == 0
+        assert "SpaceMouseCompact" in rig.source.device_description
+    finally:
+        rig.source.close()
+
+
+def test_one_node_listed_twice_counts_once() -> None:
+    # hidraw enumeration repeats a node once per usage pair.
+    rig = Rig(start_reader=False, device_index=1)
+    rig.bus.plug(StandInHidDevice(path=rig.device.path))
+    with pytest.raises(AdapterInitError, match="1 supported SpaceMouse found, none at index 1"):
+        rig.source.open()
+
+
+def test_no_device_is_an_init_error_with_setup_advice() -> None:
+    rig = Rig(start_reader=False)
+    rig.bus.unplug(rig.device)
+    with pytest.raises(AdapterInitError, match="udev rule") as error:
+        rig.source.open()
+    assert "spacenavd" in str(error.value)
+
+
+def test_a_device_that_cannot_be_opened_is_an_init_error() -> None:
+    rig = Rig(start_reader=False, device=StandInHidDevice(refuse_open=True))
+    with pytest.raises(AdapterInitError, match="cannot open SpaceMouseCompact"):
+        rig.source.open()
+
+
+def test_an_unknown_device_name_is_an_init_error() -> None:
+    rig = Rig(start_reader=False, device_name="SpaceBall")
+    with pytest.raises(AdapterInitError, match="unknown device_name"):
+        rig.source.open()
+
+
+def test_missing_pyspacemouse_is_unavailable_with_install_advice(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "pyspacemouse", None)  # import now raises ImportError
+    source = create(SpaceMouseConfig(), AdapterContext(now_s=SimulatedClock().now))
+    with pytest.raises(AdapterUnavailable, match="pip install pyspacemouse"):
+        source.open()
+
+
+def test_real_discovery_needs_libhidapi_and_says_how_to_install_it() -> None:
+    source = create(SpaceMouseConfig(), AdapterContext(now_s=SimulatedClock().now))
+    if ctypes.util.find_library("hidapi-hidraw") is None:
+        with pytest.raises(AdapterUnavailable, match="apt-get install libhidapi-hidraw0"):
+            source.open()
+        assert source.health(0.0) == "closed"
+        return
+    # With the library, discovery works: a real device opens, or there is none to find.
+    try:
+        source.open()
+    except AdapterInitError as error:
+        assert "udev rule" in str(error)
+    finally:
+        source.close()
+
+
+def test_importing_the_adapter_does_not_import_the_vendor_library() -> None:
+    code = (
+        "import sys, adapters.spacemouse, adapters.spacemouse.device; "
+        "sys.exit(int('pyspacemouse' in sys.modules or 'easyhid' in sys.modules))"
+    )
+    assert subprocess.run([sys.executable, "-c", code], cwd=REPO, check=False).returncode == 0
+
+
+# ---------------------------------------------------------------- config and udev rule
+
+
+def test_config_defaults_and_strictness() -> None:
+    config = SpaceMouseConfig()
+    assert config.kind == "spacemouse"
+    assert config.stuck_timeout_s == 0.1
+    assert config.poll_interval_s == 0.001
+    with pytest.raises(ValidationError):
+        SpaceMouseConfig.model_validate({"kind": "spacemouse", "stuck_timeout": 0.1})
+    with pytest.raises(ValidationError):
+        SpaceMouseConfig.model_validate({"kind": "simulated"})
+    with pytest.raises(ValidationError):
+        SpaceMouseConfig.model_validate({"poll_interval_s": 0.05})
+
+
+def test_udev_rule_grants_the_3dconnexion_vendor() -> None:
+    rules = [
+        line
+        for line in (REPO / "scripts" / "99-spacemouse.rules").read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    ]
+    assert any('ATTRS{idVendor}=="256f"' in line and 'KERNEL=="hidraw*"' in line for line in rules)
+    assert all('MODE="0660"' in line and 'GROUP="plugdev"' in line for line in rules)
