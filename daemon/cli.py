@@ -23,6 +23,7 @@ from daemon.clock import Clock, MonotonicClock, SimulatedClock
 from daemon.config import Config, ConfigError, load_config
 from daemon.output.zenoh_session import ZenohError
 from daemon.report import summary_document, summary_table, target_line, write_summary
+from daemon.runtime import StartupError
 from daemon.task.trial import TargetResult
 
 EXIT_FAILURE = 1
@@ -47,7 +48,28 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--summary", help="write the trial's results as JSON to this file")
     check = commands.add_parser("check-config", help="validate a config and print the effective one")
     check.add_argument("--config", help="YAML config (default: the built-in loopback config)")
+    schema = commands.add_parser("schema", help="print the JSON schema of every Zenoh message")
+    schema.add_argument("--config", help="YAML config (its zenoh.prefix names the keys)")
+    schema.add_argument("--out", help="write one <name>.schema.json file per message into this folder")
     return parser
+
+
+def _schema(config: Config, out: str | None) -> int:
+    import json
+    from pathlib import Path
+
+    from protocol.schemas import message_schemas
+
+    schemas = message_schemas(config.zenoh.prefix)
+    if out is None:
+        print(json.dumps(schemas, indent=2))
+        return 0
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, entry in schemas.items():
+        (folder / f"{name}.schema.json").write_text(json.dumps(entry, indent=2) + "\n", encoding="utf-8")
+        print(f"{entry['key']:<32} {folder / (name + '.schema.json')}")
+    return 0
 
 
 def _run_async(coroutine: Coroutine[Any, Any, Any]) -> Any:
@@ -64,7 +86,7 @@ def _check_config(config: Config) -> int:
 
 
 def _run(config: Config, args: argparse.Namespace) -> int:
-    from daemon.runtime import Daemon  # imported here: check-config needs neither Pinocchio nor Zenoh
+    from daemon.runtime import Daemon
 
     if args.duration is not None and args.duration <= 0:
         print("bodylink: --duration must be > 0", file=sys.stderr)
@@ -148,10 +170,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     if args.command == "check-config":
         return _check_config(config)
+    if args.command == "schema":
+        return _schema(config, args.out)
     try:
         return _run(config, args)
-    except (AdapterError, ZenohError, ValueError) as error:
-        print(f"bodylink: cannot run: {error}", file=sys.stderr)
+    except (AdapterError, ZenohError, StartupError, ValueError) as error:
+        print(f"bodylink: {error}", file=sys.stderr)
         return EXIT_FAILURE
 
 

@@ -43,7 +43,7 @@ class LoopStats:
 async def run_fixed_rate(
     clock: Clock,
     rate_hz: float,
-    step: Callable[[float], None],
+    step: Callable[[float], object],
     should_stop: Callable[[], bool],
     stats: LoopStats | None = None,
 ) -> LoopStats:

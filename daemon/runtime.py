@@ -14,18 +14,26 @@ from typing import Any
 import numpy as np
 
 from adapters import registry
-from adapters.base import RobotDescription
+from adapters.base import AdapterError, RobotDescription
 from daemon.clock import Clock
 from daemon.config.models import Config
 from daemon.fusion.input_frame import LiveInputs
 from daemon.loop import LoopStats, run_fixed_rate
 from daemon.output.state_publisher import StatePublisher
-from daemon.output.zenoh_session import open_session
+from daemon.output.zenoh_session import ZenohError, open_session
 from daemon.pipeline import ControlPipeline, Display
 from daemon.servo.robot_model import RobotModel
 from daemon.task.targets import trial_targets
 from daemon.task.trial import Trial
 from protocol.keys import Keys
+
+
+class StartupError(RuntimeError):
+    """One or more adapters could not start; ``problems`` has one line per slot."""
+
+    def __init__(self, problems: list[str]) -> None:
+        self.problems = problems
+        super().__init__("cannot start:\n" + "\n".join(f"  - {problem}" for problem in problems))
 
 
 def robot_description(config: Config, model: RobotModel) -> RobotDescription:
@@ -84,16 +92,30 @@ class Daemon:
             config=config,
             observe_state=self._observers.append,
         )
-        body = registry.create("body", config.inputs.body, context)
-        joystick = registry.create("joystick", config.inputs.joystick, context)
-        robot = registry.create("robot", config.robot.adapter, context)
-        for adapter in (body, joystick):
-            adapter.open()
+        # Every slot is tried even when an earlier one failed, so that one start names every missing
+        # piece (vendor library, device, server) instead of one per attempt.
+        slots = (
+            ("body", config.inputs.body),
+            ("joystick", config.inputs.joystick),
+            ("robot", config.robot.adapter),
+        )
+        opened: dict[str, Any] = {}
+        problems: list[str] = []
+        for slot, slot_config in slots:
+            try:
+                adapter = registry.create(slot, slot_config, context)
+                adapter.open()
+            except (AdapterError, ZenohError, OSError) as error:
+                problems.append(f"{slot} ({slot_config.kind}): {error}")
+                continue
             self._stack.callback(adapter.close)
-        robot.open()
-        self._stack.callback(robot.close)
-        # Registered last, so it runs first: the arm is stopped before anything else is torn down.
-        self._stack.callback(robot.stop)
+            if slot == "robot":
+                # Registered after close, so it runs first: the arm is stopped before it is let go.
+                self._stack.callback(adapter.stop)
+            opened[slot] = adapter
+        if problems:
+            raise StartupError(problems)
+        body, joystick, robot = opened["body"], opened["joystick"], opened["robot"]
         self.robot = robot
         inputs = LiveInputs(
             body,

@@ -9,11 +9,12 @@ participant may put one foot forward or back. These functions are pure: the post
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from daemon.geometry.rotations import Mat3, RigidPose, Vec3, axis_angle_to_matrix
+from daemon.geometry.rotations import Mat3, RigidPose, Vec3
 
 PIVOT_BELOW_MARKER_M = 0.35  # lumbar pivot to sternum marker, a typical adult trunk
 
@@ -62,11 +63,21 @@ class Stance:
 
 
 def posture_rotation(posture: Posture) -> Mat3:
-    """Rotation of the trunk relative to neutral, in body axes: yaw, then pitch, then roll."""
-    yaw = axis_angle_to_matrix([0.0, 0.0, posture.yaw_rad])
-    pitch = axis_angle_to_matrix([0.0, posture.pitch_rad, 0.0])
-    roll = axis_angle_to_matrix([posture.roll_rad, 0.0, 0.0])
-    return np.asarray(yaw @ pitch @ roll, dtype=np.float64)
+    """Rotation of the trunk relative to neutral, in body axes: yaw, then pitch, then roll.
+
+    Closed form of ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (the operator evaluates it thousands of times
+    per simulated second).
+    """
+    cy, sy = math.cos(posture.yaw_rad), math.sin(posture.yaw_rad)
+    cp, sp = math.cos(posture.pitch_rad), math.sin(posture.pitch_rad)
+    cr, sr = math.cos(posture.roll_rad), math.sin(posture.roll_rad)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def marker_pose(stance: Stance, posture: Posture, sway: Posture | None = None) -> RigidPose:
