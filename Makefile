@@ -2,8 +2,10 @@
 #   make run   create .venv if needed, install, start the daemon on the loopback backend (real time)
 #   make test  the same set-up, then lint, type-check and the whole test suite
 #
-# System packages: none are needed for the loopback backend and the current suite.
-# (Hardware adapters added later document theirs here and .ci/run installs them.)
+# System packages: none for the loopback backend and the test suite (the SpaceMouse tests feed report
+# bytes through pyspacemouse's parser and need no HID library). Real hardware needs:
+#   libhidapi-hidraw0   (Debian/Ubuntu: apt-get install libhidapi-hidraw0) for a SpaceMouse
+#   kortex_api          Kinova's wheel, not on the public index (README, "Lab set-up") for a Gen3
 
 PYTHON ?= python3
 VENV   := .venv
