@@ -1,0 +1,356 @@
+"""The daemon fed by a fake Motive server over real UDP on 127.0.0.1, end to end, on the real clock.
+
+- The thorax poses Motive sends (Y up) come out of ``bodylink/state`` (over a real Zenoh session)
+  converted to W: exactly for the identity registration, to float64 rounding of the float32 wire
+  values for a non-identity ``motive_in_world``; NatNet 3.1 and 4.1.
+- A body-mode trial completes with a simulated operator standing in the Motive volume: its thorax
+  streamed through the fake server (:class:`adapters.natnet.operator_feed.OperatorMotiveFeed`),
+  watching the daemon's state over Zenoh as a headset wearer would.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from collections.abc import Callable, Coroutine, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from helpers_zenoh import hermetic_config, loopback_endpoint, wait_until
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from adapters.loopback.operator import SimulatedOperator
+from adapters.natnet.client import NatNetBodySource
+from adapters.natnet.config import NatNetConfig
+from adapters.natnet.fake_motive import FakeMotiveServer, FakeRigidBody
+from adapters.natnet.frames import ROTATION_YUP_TO_ZUP, Registration, motive_pose_in_world
+from adapters.natnet.operator_feed import OperatorMotiveFeed, world_pose_to_motive
+from adapters.natnet.packets import NatNetVersion
+from daemon.clock import MonotonicClock
+from daemon.config.models import Config
+from daemon.geometry.rotations import quat_normalized, quat_to_matrix
+from daemon.runtime import Daemon
+from protocol.keys import Keys
+from protocol.state import StateMessage, decode_state
+
+zenoh = pytest.importorskip("zenoh")
+
+VERSIONS = (NatNetVersion(3, 1), NatNetVersion(4, 1))
+TIMEOUT_S = 5.0
+
+# A registration that exercises every part: a turn about W's z and a tilt, and an offset.
+_TURN = quat_normalized([0.05, -0.08, math.sin(math.radians(20.0)), math.cos(math.radians(20.0))])
+REGISTRATIONS: dict[str, dict[str, Any]] = {
+    "identity": {},
+    "registered": {
+        "position_m": (1.25, -0.5, 0.125),
+        "quat_xyzw": tuple(float(v) for v in _TURN),
+    },
+}
+
+
+def _f32(values: Any) -> tuple[float, ...]:
+    """Values as they survive NatNet's float32 wire format."""
+    return tuple(float(v) for v in np.asarray(values, dtype=np.float32))
+
+
+def _thorax_poses_yup(count: int, seed: int) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+    """Distinct thorax poses in Motive's Y-up frame (chest height 1.0-1.6 m), float32-exact."""
+    rng = np.random.default_rng(seed)
+    poses = []
+    for _ in range(count):
+        position = (rng.uniform(-2.0, 2.0), rng.uniform(1.0, 1.6), rng.uniform(-2.0, 2.0))
+        quat = rng.normal(size=4)
+        poses.append((_f32(position), _f32(quat / np.linalg.norm(quat))))
+    return poses
+
+
+def _run_async(coroutine: Coroutine[Any, Any, Any]) -> Any:
+    """Like ``bodylink run``: uvloop when available."""
+    try:
+        import uvloop
+    except ImportError:
+        return asyncio.run(coroutine)
+    return uvloop.run(coroutine)
+
+
+def _daemon_config(
+    command_port: int, zenoh_endpoint: str | None, *, task: dict[str, Any], registration: dict[str, Any]
+) -> Config:
+    return Config.model_validate(
+        {
+            "control": {"mode": "body"},
+            "inputs": {
+                "body": {
+                    "kind": "natnet",
+                    "server_address": "127.0.0.1",
+                    "local_address": "127.0.0.1",
+                    "command_port": command_port,
+                    "use_multicast": False,
+                    "rigid_body_name": "thorax",
+                    "motive_in_world": registration,
+                },
+                "joystick": {"kind": "simulated"},
+            },
+            "task": task,
+            "zenoh": (
+                {"enabled": False}
+                if zenoh_endpoint is None
+                else {"enabled": True, "listen": [zenoh_endpoint], "multicast_scouting": False}
+            ),
+        }
+    )
+
+
+class StateRecorder:
+    """Every ``<prefix>/state`` message a second, real Zenoh session receives."""
+
+    def __init__(self, session: Any, keys: Keys) -> None:
+        self._session = session
+        self._lock = threading.Lock()
+        self._states: list[StateMessage] = []
+        self.callbacks: list[Callable[[bytes], None]] = []
+        self._subscriber = session.declare_subscriber(keys.state, self._on_sample)
+
+    def _on_sample(self, sample: Any) -> None:
+        payload = sample.payload.to_bytes()
+        with self._lock:
+            self._states.append(decode_state(payload))
+        for callback in self.callbacks:
+            callback(payload)
+
+    @property
+    def states(self) -> list[StateMessage]:
+        with self._lock:
+            return list(self._states)
+
+    def connected(self) -> bool:
+        """Whether the session has a peer (the daemon's)."""
+        return any(True for _ in self._session.info.peers_zid())
+
+    def newest_seq(self) -> int:
+        with self._lock:
+            return self._states[-1].seq if self._states else -1
+
+
+@pytest.fixture
+def zenoh_link() -> Iterator[tuple[str, Callable[[Keys], StateRecorder]]]:
+    """A free loopback endpoint for the daemon, and a subscriber session that connects to it."""
+    endpoint = loopback_endpoint()
+    sessions: list[Any] = []
+
+    def subscribe(keys: Keys) -> StateRecorder:
+        session = zenoh.open(hermetic_config(connect=[endpoint]))
+        sessions.append(session)
+        return StateRecorder(session, keys)
+
+    yield endpoint, subscribe
+    for session in sessions:
+        session.close()
+
+
+def _body_source(daemon: Daemon) -> NatNetBodySource:
+    body = daemon.pipeline.inputs.body  # type: ignore[attr-defined]
+    assert isinstance(body, NatNetBodySource)
+    return body
+
+
+async def _poll(condition: Callable[[], bool], what: str, timeout_s: float = TIMEOUT_S) -> None:
+    """Yield to the daemon loop until ``condition`` holds; fail naming ``what`` after ``timeout_s``."""
+    deadline_s = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline_s:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        await asyncio.sleep(0.002)
+
+
+# -- the inverse the feed applies ----------------------------------------------------------------
+
+_unit = st.floats(-1.0, 1.0, allow_nan=False)
+_coordinate = st.floats(-5.0, 5.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    position=st.tuples(_coordinate, _coordinate, _coordinate),
+    quat=st.tuples(_unit, _unit, _unit, _unit).filter(lambda q: math.hypot(*q) > 0.1),
+    offset=st.tuples(_coordinate, _coordinate, _coordinate),
+    registration_quat=st.tuples(_unit, _unit, _unit, _unit).filter(lambda q: math.hypot(*q) > 0.1),
+)
+def test_feed_inverts_the_adapter_conversion(
+    position: tuple[float, float, float],
+    quat: tuple[float, float, float, float],
+    offset: tuple[float, float, float],
+    registration_quat: tuple[float, float, float, float],
+) -> None:
+    registration = Registration(offset, registration_quat)
+    quat_in_world = quat_normalized(quat)
+    position_yup, quat_yup = world_pose_to_motive(position, quat_in_world, registration)
+    back_position, back_quat = motive_pose_in_world(position_yup, quat_yup, registration)
+    np.testing.assert_allclose(back_position, position, atol=1e-9)
+    np.testing.assert_allclose(back_quat, quat_in_world, atol=1e-9)
+    # Through the float32 wire: the error stays at float32 resolution of a room-sized pose.
+    back_position, back_quat = motive_pose_in_world(_f32(position_yup), _f32(quat_yup), registration)
+    np.testing.assert_allclose(back_position, position, atol=2e-6)
+    np.testing.assert_allclose(back_quat, quat_in_world, atol=2e-7)
+
+
+def test_feed_inverse_of_the_identity_is_exact_and_y_up() -> None:
+    position_yup, quat_yup = world_pose_to_motive((1.5, -0.25, 1.25), (0.0, 0.0, 0.6, 0.8), Registration())
+    # W's z (up) is Motive's y; W's y is Motive's -z; a turn about W's z is a turn about Motive's y.
+    assert position_yup.tolist() == [1.5, 1.25, 0.25]
+    assert quat_yup.tolist() == [0.0, 0.6, 0.0, 0.8]
+
+
+# -- pose reproduction -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("registration_name", sorted(REGISTRATIONS))
+@pytest.mark.parametrize("version", VERSIONS, ids=str)
+def test_sent_thorax_poses_reach_the_state(
+    version: NatNetVersion,
+    registration_name: str,
+    zenoh_link: tuple[str, Callable[[Keys], StateRecorder]],
+) -> None:
+    endpoint, subscribe = zenoh_link
+    registration = REGISTRATIONS[registration_name]
+    poses_yup = _thorax_poses_yup(6, seed=len(registration_name) + version.major)
+    with FakeMotiveServer(version) as server:
+        server.set_body(FakeRigidBody(1, "thorax", tracking_valid=False))
+        server.set_body(FakeRigidBody(2, "wand", (0.5, 1.0, 0.5)))  # a second body, never chosen
+        config = _daemon_config(
+            server.command_port, endpoint, task={"enabled": False}, registration=registration
+        )
+        with Daemon(config, MonotonicClock(config.loop.spin_s)) as daemon:
+            recorder = subscribe(daemon.keys)
+            source = _body_source(daemon)
+            pipeline = daemon.pipeline
+
+            async def drive() -> None:
+                try:
+                    await _poll(lambda: source.model_def is not None, "the NatNet handshake")
+                    await _poll(lambda: recorder.newest_seq() >= 0, "the first state over Zenoh")
+                    for position, quat in poses_yup:
+                        server.update_body(1, position_m=position, quat_xyzw=quat, tracking_valid=True)
+                        frame_number = server.send_frame().frame_number
+
+                        def arrived(frame_number: int = frame_number) -> bool:
+                            sample = source.latest(0.0)
+                            return sample is not None and sample.frame_number == frame_number
+
+                        await _poll(arrived, f"frame {frame_number} at the adapter")
+                        # Hold the pose a few ticks (well inside body_timeout_s), then move on.
+                        used_from = pipeline.tick + 1
+
+                        def held(used_from: int = used_from) -> bool:
+                            return pipeline.tick >= used_from + 3
+
+                        await _poll(held, "three ticks")
+                    last_tick = pipeline.tick
+                    await _poll(lambda: recorder.newest_seq() >= last_tick - 1, "the last states over Zenoh")
+                finally:
+                    daemon.request_stop()
+
+            async def main() -> None:
+                await asyncio.gather(daemon.run(duration_s=15.0), drive())
+
+            _run_async(main())
+            assert source.packets_dropped == 0
+
+    seen = [state.body_pose_in_world for state in recorder.states if state.body_pose_in_world is not None]
+    distinct = [pose for i, pose in enumerate(seen) if i == 0 or pose != seen[i - 1]]
+    assert len(distinct) == len(poses_yup), "every sent pose, each once, in order"
+    reg = Registration(**registration)
+    for (position_yup, quat_yup), shown in zip(poses_yup, distinct, strict=True):
+        x, y, z = position_yup
+        qx, qy, qz, qw = quat_yup
+        if registration_name == "identity":
+            # Motive's Y up -> W's Z up, component for component: exact through UDP and JSON.
+            assert shown.position == (x, -z, y)
+            assert shown.quat_xyzw == (qx, -qz, qy, qw)
+        else:
+            # Independently of the adapter's quaternion code: rotation matrices.
+            rotation_zup = ROTATION_YUP_TO_ZUP @ quat_to_matrix(quat_yup) @ ROTATION_YUP_TO_ZUP.T
+            np.testing.assert_allclose(
+                shown.position,
+                reg.rotation @ (ROTATION_YUP_TO_ZUP @ position_yup) + reg.position_m,
+                atol=1e-9,
+            )
+            np.testing.assert_allclose(
+                quat_to_matrix(shown.quat_xyzw), reg.rotation @ rotation_zup, atol=1e-9
+            )
+
+
+# -- a body-mode trial over UDP --------------------------------------------------------------------
+
+
+def test_body_mode_trial_over_udp(zenoh_link: tuple[str, Callable[[Keys], StateRecorder]]) -> None:
+    endpoint, subscribe = zenoh_link
+    registration = REGISTRATIONS["registered"]
+    task = {"enabled": True, "sphere_targets": 1}  # 2 targets: a sphere point, then the center
+    with FakeMotiveServer(NatNetVersion(4, 1)) as server:
+        config = _daemon_config(server.command_port, endpoint, task=task, registration=registration)
+        clock = MonotonicClock(config.loop.spin_s)
+        natnet_config = config.inputs.body
+        assert isinstance(natnet_config, NatNetConfig)
+        # The participant is ours, not the daemon's: the daemon's simulated joystick has its own
+        # operator (idle in body mode), and the body slot is natnet, so only this one moves the link.
+        operator = SimulatedOperator(config.simulated_operator, config.inputs.joystick_mapping)
+        feed = OperatorMotiveFeed.for_config(operator, server, clock.now, natnet_config, rate_hz=240.0)
+        with Daemon(config, clock) as daemon:
+            recorder = subscribe(daemon.keys)
+            # The participant sees what a headset sees: bodylink/state over Zenoh.
+            recorder.callbacks.append(feed.observe_payload)
+            source = _body_source(daemon)
+            wait_until(lambda: source.model_def is not None, "the NatNet handshake")
+            wait_until(recorder.connected, "the subscriber session to reach the daemon's")
+            pose_errors: list[tuple[float, float]] = []
+
+            def compare_with_operator(now_s: float) -> None:
+                # Every 20th tick: the pose the daemon uses vs. the one the operator stood in.
+                sample = source.latest(now_s)
+                if daemon.pipeline.tick % 20 or sample is None or sample.frame_number is None:
+                    return
+                sent = feed.pose_sent_in_world(sample.frame_number)
+                if sent is not None:
+                    rotation_error = quat_to_matrix(sample.quat_xyzw) - quat_to_matrix(sent[1])
+                    pose_errors.append(
+                        (
+                            float(np.max(np.abs(sample.position_in_world - sent[0]))),
+                            float(np.max(np.abs(rotation_error))),
+                        )
+                    )
+
+            with feed:
+                started_s = time.monotonic()
+                _run_async(daemon.run(duration_s=25.0, until_trial_done=True, on_tick=compare_with_operator))
+                elapsed_s = time.monotonic() - started_s
+            trial = daemon.pipeline.trial
+            assert trial is not None
+            results = trial.results + trial.unreached(clock.now())
+            counters = source.counters()
+
+    assert feed.error is None
+    assert feed.states_seen > 0 and feed.states_malformed == 0
+    # Where the operator stood is where the daemon saw it, to the float32 wire's resolution.
+    assert len(pose_errors) > 100
+    assert max(position for position, _ in pose_errors) < 5e-6
+    assert max(rotation for _, rotation in pose_errors) < 1e-6
+    assert trial.done, [(r.index, r.reached) for r in results]
+    assert [r.reached for r in results] == [True, True]
+    for result in results:
+        completion_s = result.completion_time_s
+        assert completion_s is not None and 1.0 <= completion_s <= 20.0, result
+    # The poses really came over UDP, at about the stream's rate, none refused.
+    assert feed.frames_tracked > 0.8 * 240.0 * elapsed_s - 240.0
+    assert counters["frames_received"] >= 0.95 * feed.frames_sent
+    assert counters["packets_dropped"] == 0
+    # Once the participant had arrived, the link almost never lacked a fresh body pose.
+    states = recorder.states
+    first = next(i for i, state in enumerate(states) if state.body_pose_in_world is not None)
+    holding = sum(state.status == "holding" for state in states[first:])
+    assert holding <= 0.02 * len(states[first:])
