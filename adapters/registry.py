@@ -56,10 +56,12 @@ _REGISTRY: dict[str, dict[str, str]] = {
         "simulated": "adapters.loopback.simulated_inputs:create_body_source",
         "natnet": "adapters.natnet.client:create",
         "hololens": "adapters.hololens.subscriber:create",
+        "zenoh": "adapters.bridge.subscriber:create_body_source",
     },
     "joystick": {
         "simulated": "adapters.loopback.simulated_inputs:create_joystick_source",
         "spacemouse": "adapters.spacemouse.device:create",
+        "zenoh": "adapters.bridge.subscriber:create_joystick_source",
     },
     "robot": {
         "fake": "adapters.loopback.fake_robot:create",

@@ -3,6 +3,8 @@
     bodylink run [--config PATH] [--mode joystick|body|dual] [--clock real|sim] [--duration S]
                  [--summary PATH]
     bodylink check-config [--config PATH]
+    bodylink bridge {body,joystick} [--config PATH] [--name NAME] [--rate-hz HZ]
+    bodylink schema [--config PATH] [--out DIR]
 
 Exit status: 0 on success, 2 for a bad config or bad arguments, 1 when the daemon cannot start or fails.
 """
@@ -13,12 +15,14 @@ import argparse
 import asyncio
 import signal
 import sys
+import threading
 from collections.abc import Coroutine
 from typing import Any
 
 import yaml
 
 from adapters.base import AdapterError
+from adapters.bridge.publisher import DEFAULT_RATE_HZ
 from daemon.clock import Clock, MonotonicClock, SimulatedClock
 from daemon.config import Config, ConfigError, load_config
 from daemon.output.zenoh_session import ZenohError
@@ -48,10 +52,26 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--summary", help="write the trial's results as JSON to this file")
     check = commands.add_parser("check-config", help="validate a config and print the effective one")
     check.add_argument("--config", help="YAML config (default: the built-in loopback config)")
+    bridge = commands.add_parser("bridge", help="run an input adapter and publish its samples on Zenoh")
+    bridge.add_argument("slot", choices=("body", "joystick"), help="which input of the config to bridge")
+    bridge.add_argument("--config", help="YAML config: inputs.<slot> names the adapter, zenoh the session")
+    bridge.add_argument(
+        "--name", default="default", help="the bridge's name: key <prefix>/input/<slot>/<name>"
+    )
+    bridge.add_argument("--rate-hz", type=float, default=DEFAULT_RATE_HZ, help="adapter poll rate [Hz]")
     schema = commands.add_parser("schema", help="print the JSON schema of every Zenoh message")
     schema.add_argument("--config", help="YAML config (its zenoh.prefix names the keys)")
     schema.add_argument("--out", help="write one <name>.schema.json file per message into this folder")
     return parser
+
+
+def _bridge(config: Config, args: argparse.Namespace) -> int:
+    from adapters.bridge.publisher import run_bridge
+
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    return run_bridge(config, args.slot, args.name, args.rate_hz, stop.is_set)
 
 
 def _schema(config: Config, out: str | None) -> int:
@@ -170,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     if args.command == "check-config":
         return _check_config(config)
+    if args.command == "bridge":
+        return _bridge(config, args)
     if args.command == "schema":
         return _schema(config, args.out)
     try:

@@ -9,6 +9,7 @@ from typing import Any
 
 from protocol.headset import HeadsetPoseMessage
 from protocol.keys import Keys
+from protocol.samples import BodySampleMessage, JoystickSampleMessage
 from protocol.state import StateMessage
 
 
@@ -25,5 +26,15 @@ def message_schemas(prefix: str = "bodylink") -> dict[str, dict[str, Any]]:
             "key": keys.headset_pose,
             "direction": "headset -> daemon",
             "schema": HeadsetPoseMessage.model_json_schema(),
+        },
+        "body_sample": {
+            "key": keys.bridged_input("body", "*"),
+            "direction": "bridge -> daemon",
+            "schema": BodySampleMessage.model_json_schema(),
+        },
+        "joystick_sample": {
+            "key": keys.bridged_input("joystick", "*"),
+            "direction": "bridge -> daemon",
+            "schema": JoystickSampleMessage.model_json_schema(),
         },
     }

@@ -10,14 +10,12 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
+
+from adapters.config_base import StrictModel
 
 
-class _StrictModel(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class TransformConfig(_StrictModel):
+class TransformConfig(StrictModel):
     """A fixed rigid transform: the child frame's pose in the parent frame.
 
     ``p_parent = R(quat_xyzw) @ p_child + position_m``. The quaternion is normalised when used;
@@ -40,7 +38,7 @@ class TransformConfig(_StrictModel):
         return self
 
 
-class HoloLensConfig(_StrictModel):
+class HoloLensConfig(StrictModel):
     """Head pose from a HoloLens 2 app publishing on ``<prefix>/headset/pose`` over Zenoh.
 
     Frames: the app publishes the head frame in its world W_AR (either axis convention, named in

@@ -10,13 +10,15 @@ from __future__ import annotations
 import ipaddress
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
+
+from adapters.config_base import StrictModel
 
 # Kortex processes high-level commands every 25 ms: a faster stream only queues inside the robot.
 KORTEX_MAX_COMMAND_RATE_HZ = 40.0
 
 
-class KortexRobotConfig(BaseModel):
+class KortexRobotConfig(StrictModel):
     """A Kinova Gen3 driven with joint speeds through Kinova's ``kortex_api``.
 
     Attributes:
@@ -35,7 +37,6 @@ class KortexRobotConfig(BaseModel):
         close_step_timeout_s: bound on each step of ``close()`` (close a session, disconnect) [s].
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
     kind: Literal["kortex"] = "kortex"
     ip_address: str = Field("192.168.1.10", description="robot address (IPv4 or IPv6)")

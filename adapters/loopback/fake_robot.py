@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
@@ -33,12 +34,19 @@ class FakeRobot:
         lag_s: time constant of the joint velocity response [s] (0: instantaneous).
         latency_s: delay from command to effect [s].
         start_time_s: daemon time at which the arm starts, at rest [s].
+        now_s: the daemon clock, so that ``stop()`` (which takes no time) acts at the right instant.
     """
 
     def __init__(
-        self, description: RobotDescription, lag_s: float, latency_s: float, start_time_s: float = 0.0
+        self,
+        description: RobotDescription,
+        lag_s: float,
+        latency_s: float,
+        start_time_s: float = 0.0,
+        now_s: Callable[[], float] | None = None,
     ) -> None:
         self.description = description
+        self._now_s = now_s
         self.lag_s = lag_s
         self.latency_s = latency_s
         self._t_s = start_time_s
@@ -69,6 +77,8 @@ class FakeRobot:
 
     def stop(self) -> None:
         """Zero the command at once (a stop is not delayed like a streamed command)."""
+        if self._now_s is not None:
+            self._advance(self._now_s())
         self._pending.clear()
         self._active_command = np.zeros(self.description.joint_count)
         self.stops_received += 1
@@ -90,24 +100,88 @@ class FakeRobot:
             self._active_command = self._pending.popleft()[1]
 
     def _integrate(self, duration_s: float) -> None:
-        command, v0 = self._active_command, self._velocities_rad_s
+        """Advance ``duration_s`` [s] under the active command, stopping joints exactly at their limits.
+
+        A joint that would cross a limit inside the interval is integrated only up to the crossing
+        (found by bisection on the closed form), then held at the limit with zero velocity for as
+        long as the command pushes into it; so the result does not depend on how often it is polled.
+        """
+        lower, upper = self.description.lower_limits_rad, self.description.upper_limits_rad
+        remaining_s = duration_s
+        for _ in range(2 * self.description.joint_count + 1):
+            if remaining_s <= 0.0:
+                return
+            command = self._active_command.copy()
+            # A joint resting on a limit while the command pushes into it stays there.
+            pinned = ((self._positions_rad >= upper) & (command > 0.0)) | (
+                (self._positions_rad <= lower) & (command < 0.0)
+            )
+            command[pinned] = 0.0
+            self._velocities_rad_s[pinned] = 0.0
+            positions, velocities = self._response(command, remaining_s)
+            if not self._leaves_limits_by(command, remaining_s, lower, upper):
+                self._positions_rad, self._velocities_rad_s = positions, velocities
+                return
+            step_s = self._first_crossing_s(command, remaining_s, lower, upper)
+            positions, velocities = self._response(command, step_s)
+            at_limit = (positions >= upper - 1e-12) | (positions <= lower + 1e-12)
+            positions = np.clip(positions, lower, upper)
+            velocities[at_limit & ~pinned] = 0.0
+            self._positions_rad, self._velocities_rad_s = positions, velocities
+            remaining_s -= step_s
+        self._positions_rad = np.clip(self._positions_rad, lower, upper)
+
+    def _response(self, command: FloatArray, duration_s: float) -> tuple[FloatArray, FloatArray]:
+        """Closed-form first-order response after ``duration_s`` [s]: positions [rad], velocities [rad/s]."""
+        v0 = self._velocities_rad_s
         if self.lag_s <= 0.0:
-            velocities = command.copy()
-            travel = command * duration_s
-        else:
-            decay = math.exp(-duration_s / self.lag_s)
-            velocities = command + (v0 - command) * decay
-            travel = command * duration_s + (v0 - command) * self.lag_s * (1.0 - decay)
-        positions = self._positions_rad + travel
-        clipped = np.clip(positions, self.description.lower_limits_rad, self.description.upper_limits_rad)
-        at_limit = clipped != positions
-        velocities[at_limit] = 0.0
-        self._positions_rad = clipped
-        self._velocities_rad_s = velocities
+            return self._positions_rad + command * duration_s, command.copy()
+        decay = math.exp(-duration_s / self.lag_s)
+        velocities = command + (v0 - command) * decay
+        travel = command * duration_s + (v0 - command) * self.lag_s * (1.0 - decay)
+        return self._positions_rad + travel, velocities
+
+    def _first_crossing_s(
+        self, command: FloatArray, horizon_s: float, lower: FloatArray, upper: FloatArray
+    ) -> float:
+        """Earliest time in (0, horizon_s] at which some joint reaches a limit (bisection, 1 us)."""
+        low_s, high_s = 0.0, horizon_s
+        while high_s - low_s > 1e-6:
+            middle_s = 0.5 * (low_s + high_s)
+            if self._leaves_limits_by(command, middle_s, lower, upper):
+                high_s = middle_s
+            else:
+                low_s = middle_s
+        return high_s
+
+    def _leaves_limits_by(
+        self, command: FloatArray, horizon_s: float, lower: FloatArray, upper: FloatArray
+    ) -> bool:
+        """Whether some joint is outside its limits at any time in (0, horizon_s].
+
+        A first-order response has at most one turning point (where the velocity crosses zero), so
+        checking the end and that point covers the whole interval.
+        """
+        times = [horizon_s]
+        if self.lag_s > 0.0:
+            v0 = self._velocities_rad_s
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = (v0 - command) / (-command)
+                turning_s = np.where(
+                    ratio > 1.0, self.lag_s * np.log(np.where(ratio > 1.0, ratio, 1.0)), np.inf
+                )
+            times.extend(float(t) for t in turning_s if 0.0 < t < horizon_s)
+        for t_s in times:
+            positions, _ = self._response(command, t_s)
+            if np.any((positions > upper) | (positions < lower)):
+                return True
+        return False
 
 
 def create(config: FakeRobotConfig, context: AdapterContext) -> FakeRobot:
     """Registry factory for ``robot.adapter.kind: fake``."""
     if context.robot is None:
         raise AdapterInitError("fake", "the fake robot needs the robot model description")
-    return FakeRobot(context.robot, config.lag_s, config.latency_s, start_time_s=context.now_s())
+    return FakeRobot(
+        context.robot, config.lag_s, config.latency_s, start_time_s=context.now_s(), now_s=context.now_s
+    )

@@ -10,13 +10,13 @@ import ipaddress
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
+
+from adapters.config_base import StrictModel
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class _StrictModel(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 def _ipv4(text: str) -> str:
@@ -27,7 +27,7 @@ def _ipv4(text: str) -> str:
     return text
 
 
-class MotiveRegistrationConfig(_StrictModel):
+class MotiveRegistrationConfig(StrictModel):
     """Pose of Motive's frame, after its Y-up axes are turned Z-up, in the world frame W."""
 
     position_m: Annotated[
@@ -55,7 +55,7 @@ class MotiveRegistrationConfig(_StrictModel):
         return quat
 
 
-class NatNetConfig(_StrictModel):
+class NatNetConfig(StrictModel):
     """Body pose from OptiTrack Motive over NatNet (one rigid body, e.g. the thorax marker)."""
 
     kind: Literal["natnet"] = "natnet"

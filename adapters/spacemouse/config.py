@@ -14,10 +14,12 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from adapters.config_base import StrictModel
 
 
-class SpaceMouseConfig(BaseModel):
+class SpaceMouseConfig(StrictModel):
     """A SpaceMouse read through ``pyspacemouse`` (HID), translations only.
 
     Attributes:
@@ -33,7 +35,6 @@ class SpaceMouseConfig(BaseModel):
         reconnect_interval_s: after an unplug, at most one reconnection attempt per this long [s].
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     kind: Literal["spacemouse"] = "spacemouse"
     device_name: str | None = Field(

@@ -9,6 +9,7 @@ Duplicate keys are errors too (PyYAML would silently keep the last one).
 
 from __future__ import annotations
 
+import json
 import typing
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,23 @@ def _fields_at(path: tuple[str | int, ...]) -> tuple[tuple[str | int, ...], list
     return tuple(clean), (sorted(model.model_fields) if model is not None else None)
 
 
+def _kinds_at(loc: tuple[str | int, ...]) -> list[str]:
+    """The adapter kinds allowed for the tagged-union field at ``loc``."""
+    model: type[BaseModel] = Config
+    for part in loc[:-1]:
+        fields = model.model_fields
+        if not isinstance(part, str) or part not in fields:
+            return []
+        models = _models_in(fields[part].annotation)
+        if len(models) != 1:
+            return []
+        model = models[0]
+    field = model.model_fields.get(str(loc[-1])) if loc else None
+    if field is None:
+        return []
+    return [kind for kind in (_kind_of(m) for m in _models_in(field.annotation)) if kind is not None]
+
+
 def _models_in(annotation: Any) -> list[type[BaseModel]]:
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return [annotation]
@@ -94,13 +112,18 @@ def _describe(error: Any) -> str:
     _, allowed = _fields_at(tuple(error["loc"][:-1]))
     key = ".".join(str(part) for part in loc) or "(top level)"
     value = error.get("input")
-    message = str(error["msg"]).replace("Input should be", "must be").replace("Value error, ", "")
+    message = (
+        str(error["msg"])
+        .replace("Input should be", "must be")
+        .replace("Value error, ", "")
+        .replace("must be an object", "must be a mapping of keys (a section)")
+    )
     if error["type"] == "extra_forbidden":
         return f"{key}: unknown key (value {value!r}); allowed here: {', '.join(allowed or [])}"
     if error["type"] == "missing":
         return f"{key}: missing; {message}"
-    if error["type"] == "union_tag_invalid" or error["type"] == "union_tag_not_found":
-        return f"{key}: {message}"
+    if error["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        return f"{key}: {message}; kind must be one of {', '.join(repr(k) for k in _kinds_at(loc))}"
     return f"{key} = {value!r}: {message}"
 
 
@@ -111,7 +134,9 @@ def parse_config(data: Any, source: str = "<config>") -> Config:
     if not isinstance(data, dict):
         raise ConfigError(source, [f"(top level) = {data!r}: must be a mapping of sections"])
     try:
-        return Config.model_validate(data)
+        # Strict JSON validation: "yes" is not a bool, "200" is not a number, true is not 0.02. The
+        # round trip through JSON keeps YAML lists valid for tuple fields (strict Python mode would not).
+        return Config.model_validate_json(json.dumps(data, default=str), strict=True)
     except ValidationError as error:
         raise ConfigError(source, [_describe(e) for e in error.errors()]) from None
 

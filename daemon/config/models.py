@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 # Adapter config models import only pydantic: choosing an adapter by name imports no vendor library.
+from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
+from adapters.config_base import StrictModel
 from adapters.hololens.config import HoloLensConfig
 from adapters.kinova.config import KortexRobotConfig
 from adapters.natnet.config import NatNetConfig
@@ -20,10 +22,6 @@ from adapters.spacemouse.config import SpaceMouseConfig
 ControlMode = Literal["joystick", "body", "dual"]
 RobotModelName = Literal["gen3", "jaco2"]
 SIGNED_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
-
-
-class StrictModel(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class LoopConfig(StrictModel):
@@ -87,8 +85,12 @@ class SimulatedJoystickConfig(StrictModel):
     kind: Literal["simulated"] = "simulated"
 
 
-BodyInputConfig = Annotated[SimulatedBodyConfig | NatNetConfig | HoloLensConfig, Field(discriminator="kind")]
-JoystickInputConfig = Annotated[SimulatedJoystickConfig | SpaceMouseConfig, Field(discriminator="kind")]
+BodyInputConfig = Annotated[
+    SimulatedBodyConfig | NatNetConfig | HoloLensConfig | ZenohBodyInputConfig, Field(discriminator="kind")
+]
+JoystickInputConfig = Annotated[
+    SimulatedJoystickConfig | SpaceMouseConfig | ZenohJoystickInputConfig, Field(discriminator="kind")
+]
 
 
 class JoystickMappingConfig(StrictModel):

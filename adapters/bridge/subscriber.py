@@ -1,0 +1,238 @@
+"""The daemon side of bridge mode: input samples received over Zenoh from a bridge process.
+
+``inputs.body.kind: zenoh`` and ``inputs.joystick.kind: zenoh`` each declare one subscriber on
+``<prefix>/input/<slot>/<name>`` on the daemon's shared Zenoh session (``context.zenoh_session()``).
+Each payload is decoded (``protocol.samples``) on a Zenoh thread, stamped with ``context.now_s()``
+on receipt and written to a :class:`LatestValue`; nothing may raise there, so a bad payload is
+dropped and counted.
+
+Time: the bridge's ``t_sender_s`` is on another machine's clock. It travels on as
+``device_time_s`` (body) for latency figures only; the age of a sample is always the daemon's
+receive stamp, so a bridge whose clock is far off (or restarted) changes nothing.
+
+Health: ``"no_bridge"`` until the first valid message; then the bridge's own reason from the
+newest message (its adapter's ``health()``), or the subscriber's own: ``"stale"`` (body: nothing
+for ``stale_after_s``) or ``"stuck"`` (joystick: a non-zero deflection not refreshed for
+``stale_after_s``; a joystick at rest is silent and that is not a fault). Safety does not depend on
+these names: the daemon's body and joystick timeouts judge the receive stamps.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+from adapters.base import AdapterInitError, AdapterUnavailable, JoystickSample, LatestValue, PoseSample
+from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
+from adapters.registry import AdapterContext
+from protocol.keys import Keys
+from protocol.samples import MAX_PAYLOAD_BYTES, SampleCodecError, decode_body_sample, decode_joystick_sample
+
+ADAPTER = "zenoh"
+
+NO_BRIDGE = "no_bridge"
+STALE = "stale"
+STUCK = "stuck"
+
+S = TypeVar("S", PoseSample, JoystickSample)
+
+
+@dataclass(frozen=True, slots=True)
+class _Received(Generic[S]):
+    """A stored sample with the bridge's health reason that came with it (one atomic mailbox value)."""
+
+    sample: S
+    bridge_health: str | None
+
+
+class _BridgedInput(Generic[S]):
+    """What both bridged sources share: the subscriber, the mailbox, the drop counting."""
+
+    def __init__(self, slot: str, name: str, context: AdapterContext) -> None:
+        self._context = context
+        self.key = Keys(context.key_prefix).bridged_input(slot, name)
+        self._mailbox: LatestValue[_Received[S]] = LatestValue()
+        self._subscriber: Any = None
+        self._put_kind: Any = None
+
+    def open(self) -> None:
+        """Declare the subscriber on the daemon's Zenoh session.
+
+        Raises:
+            AdapterUnavailable: the ``eclipse-zenoh`` package is missing.
+            AdapterInitError: the run has no Zenoh session, or the declaration failed.
+        """
+        if self._subscriber is not None:
+            return
+        try:
+            import zenoh
+        except ImportError as error:
+            raise AdapterUnavailable(
+                ADAPTER, "needs the Zenoh Python bindings: pip install 'eclipse-zenoh>=1.0,<2'"
+            ) from error
+        session = self._context.zenoh_session() if self._context.zenoh_session is not None else None
+        if session is None:
+            raise AdapterInitError(ADAPTER, f"{self.key} arrives over Zenoh: set zenoh.enabled: true")
+        self._put_kind = zenoh.SampleKind.PUT
+        try:
+            self._subscriber = session.declare_subscriber(self.key, self._on_sample)
+        except Exception as error:  # zenoh.ZError and anything the binding raises
+            raise AdapterInitError(ADAPTER, f"cannot subscribe to {self.key}: {error}") from error
+
+    def close(self) -> None:
+        """Undeclare the subscriber (the session is the daemon's: it stays open). Idempotent."""
+        if self._subscriber is not None:
+            # The session may already be closed: then there is nothing left to release.
+            with contextlib.suppress(Exception):
+                self._subscriber.undeclare()
+        self._subscriber = None
+
+    def latest(self, now_s: float) -> S | None:
+        """The newest valid sample, stamped on receipt; None before the first one."""
+        received = self._mailbox.get()
+        return None if received is None else received.sample
+
+    @property
+    def received(self) -> int:
+        """Samples stored so far."""
+        return self._mailbox.received
+
+    @property
+    def dropped(self) -> int:
+        """Payloads rejected so far (malformed, oversized, non-finite, out of range)."""
+        return self._mailbox.dropped
+
+    def handle_payload(self, payload: bytes, receive_time_s: float) -> bool:
+        """Decode and store one payload; drop and count it if it is bad.
+
+        Args:
+            payload: the message bytes as received.
+            receive_time_s: daemon monotonic time of receipt [s]; the sample's only time stamp.
+
+        Returns:
+            True if a sample was stored.
+        """
+        try:
+            received = self._parse(payload, receive_time_s)
+        except (SampleCodecError, ValueError):
+            self._mailbox.count_dropped()
+            return False
+        self._mailbox.put(received)
+        return True
+
+    def _parse(self, payload: bytes, receive_time_s: float) -> _Received[S]:
+        raise NotImplementedError
+
+    def _last(self) -> _Received[S] | None:
+        return self._mailbox.get()
+
+    def _on_sample(self, sample: Any) -> None:
+        # Runs on a Zenoh thread: stamp first, and let nothing escape.
+        try:
+            receive_time_s = self._context.now_s()
+            if sample.kind != self._put_kind:
+                return  # a DELETE on the key carries no sample
+            zbytes = sample.payload
+            if len(zbytes) > MAX_PAYLOAD_BYTES:  # reject before copying it out of Zenoh
+                self._mailbox.count_dropped()
+                return
+            self.handle_payload(zbytes.to_bytes(), receive_time_s)
+        except Exception:
+            self._mailbox.count_dropped()
+
+
+class BridgedBodySource(_BridgedInput[PoseSample]):
+    """A :class:`adapters.base.BodyPoseSource` fed by a bridge's ``<prefix>/input/body/<name>``.
+
+    Args:
+        config: the bridge's name and the staleness bound.
+        context: the daemon's clock, key prefix and shared Zenoh session.
+    """
+
+    def __init__(self, config: ZenohBodyInputConfig, context: AdapterContext) -> None:
+        super().__init__("body", config.name, context)
+        self._config = config
+
+    def health(self, now_s: float) -> str | None:
+        """None, or ``"no_bridge"``, ``"stale"`` or the bridge's own reason (in that precedence).
+
+        Args:
+            now_s: the daemon's monotonic time [s].
+        """
+        last = self._last()
+        if last is None:
+            return NO_BRIDGE
+        if now_s - last.sample.receive_time_s > self._config.stale_after_s:
+            return STALE
+        return last.bridge_health
+
+    def _parse(self, payload: bytes, receive_time_s: float) -> _Received[PoseSample]:
+        message = decode_body_sample(payload)
+        quat_xyzw = np.array(message.quat_xyzw, dtype=np.float64)
+        # The codec accepts a norm within 1 %: hand out an exact rotation, as the local adapters do.
+        quat_xyzw /= np.linalg.norm(quat_xyzw)
+        sample = PoseSample(
+            position_in_world=np.array(message.position_in_world, dtype=np.float64),
+            quat_xyzw=quat_xyzw,
+            receive_time_s=receive_time_s,
+            device_time_s=message.t_sender_s,
+            frame_number=message.frame_number,
+        )
+        return _Received(sample, message.health)
+
+
+class BridgedJoystickSource(_BridgedInput[JoystickSample]):
+    """A :class:`adapters.base.JoystickSource` fed by a bridge's ``<prefix>/input/joystick/<name>``.
+
+    Args:
+        config: the bridge's name and the stuck bound.
+        context: the daemon's clock, key prefix and shared Zenoh session.
+    """
+
+    def __init__(self, config: ZenohJoystickInputConfig, context: AdapterContext) -> None:
+        super().__init__("joystick", config.name, context)
+        self._config = config
+
+    def health(self, now_s: float) -> str | None:
+        """None, or ``"no_bridge"``, the bridge's own reason, or ``"stuck"`` (in that precedence).
+
+        Args:
+            now_s: the daemon's monotonic time [s].
+        """
+        last = self._last()
+        if last is None:
+            return NO_BRIDGE
+        if last.bridge_health is not None:
+            return last.bridge_health
+        sample = last.sample
+        if np.any(sample.deflection != 0.0) and now_s - sample.receive_time_s > self._config.stale_after_s:
+            return STUCK
+        return None
+
+    def _parse(self, payload: bytes, receive_time_s: float) -> _Received[JoystickSample]:
+        message = decode_joystick_sample(payload)
+        sample = JoystickSample(
+            deflection=np.array(message.deflection, dtype=np.float64),
+            buttons=message.buttons,
+            receive_time_s=receive_time_s,
+        )
+        return _Received(sample, message.health)
+
+
+def create_body_source(config: ZenohBodyInputConfig, context: AdapterContext) -> BridgedBodySource:
+    """Registry factory for ``inputs.body.kind: zenoh`` (not yet opened: the daemon calls ``open()``)."""
+    if not isinstance(config, ZenohBodyInputConfig):
+        raise AdapterInitError(ADAPTER, f"expected a ZenohBodyInputConfig, got {type(config).__name__}")
+    return BridgedBodySource(config, context)
+
+
+def create_joystick_source(
+    config: ZenohJoystickInputConfig, context: AdapterContext
+) -> BridgedJoystickSource:
+    """Registry factory for ``inputs.joystick.kind: zenoh`` (not yet opened)."""
+    if not isinstance(config, ZenohJoystickInputConfig):
+        raise AdapterInitError(ADAPTER, f"expected a ZenohJoystickInputConfig, got {type(config).__name__}")
+    return BridgedJoystickSource(config, context)

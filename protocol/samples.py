@@ -1,0 +1,180 @@
+"""The ``<prefix>/input/{body,joystick}/<name>`` messages: input samples relayed by a bridge process.
+
+An input adapter (NatNet toward the Motive PC, the SpaceMouse, ...) can run in a bridge process on
+another machine (``bodylink bridge``). The bridge publishes each new sample of its adapter as one
+JSON message (UTF-8); the daemon's ``zenoh`` input adapter (``adapters.bridge``) receives it.
+
+- :class:`BodySampleMessage`: a body pose, already in the world frame W (the bridge's adapter has
+  applied its device's axes and the registration from the bridge's config).
+- :class:`JoystickSampleMessage`: a joystick deflection in the device's own axes (the daemon maps
+  them to W with its ``inputs.joystick_mapping``).
+
+Time: ``t_sender_s`` is the bridge's monotonic clock when its adapter received the sample [s]. The
+two machines' clocks are unrelated, so the daemon stamps every message on receipt and uses
+``t_sender_s`` for latency figures only, never for the age of a sample.
+
+Example::
+
+    {"schema_version": 1, "t_sender_s": 5120.0134, "frame_number": 88412,
+     "position_in_world": [0.9, -0.1, 1.3], "quat_xyzw": [0.0, 0.0, 0.5, 0.8660254], "health": null}
+
+This module imports only pydantic (and the standard library), so a third-party bridge can use it alone.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+SCHEMA_VERSION: Literal[1] = 1
+MAX_PAYLOAD_BYTES = 64 * 1024
+"""Larger payloads are rejected before parsing: a sample is about 200 bytes."""
+QUAT_NORM_TOLERANCE = 0.01
+"""A quaternion whose norm is further than this from 1 is rejected, not normalised: it is corrupt."""
+POSITION_LIMIT_M = 1000.0
+"""Largest accepted coordinate [m]: no tracked body in a lab is further from W's origin."""
+DEFLECTION_LIMIT = 1.5
+"""Largest accepted deflection per axis: nominally -1..1, a little headroom for devices that
+overshoot (the daemon clips to -1..1); beyond is garbage."""
+MAX_BUTTONS = 64
+HEALTH_PATTERN = r"^[A-Za-z0-9_.:\-]+$"
+HEALTH_MAX_LENGTH = 64
+
+Vector3 = tuple[float, float, float]
+Quaternion = tuple[float, float, float, float]
+Health = Annotated[
+    str | None,
+    Field(
+        min_length=1,
+        max_length=HEALTH_MAX_LENGTH,
+        pattern=HEALTH_PATTERN,
+        description="the bridge adapter's own health reason (e.g. 'occluded'); null: it works",
+    ),
+]
+
+
+class SampleCodecError(ValueError):
+    """A payload that is not a valid bridged sample (malformed, oversized, non-finite, ...)."""
+
+
+class _Message(BaseModel):
+    # strict: "1.0" is not a number and 1 is not true on the wire. allow_inf_nan=False: a NaN or
+    # Infinity is a validation error, not a float that would poison the geometry downstream.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
+
+
+class BodySampleMessage(_Message):
+    """One body pose (the tracked frame E_H in W), as the bridge's adapter produced it."""
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    t_sender_s: float = Field(
+        description="the bridge's monotonic clock when its adapter received the sample [s] (latency only)"
+    )
+    frame_number: int | None = Field(
+        default=None, ge=0, description="the device's frame counter (NatNet frame number); null: none"
+    )
+    position_in_world: Vector3 = Field(description="origin of E_H in W [m]")
+    quat_xyzw: Quaternion = Field(
+        description=f"orientation of E_H in W, (x, y, z, w), norm within {QUAT_NORM_TOLERANCE} of 1"
+    )
+    health: Health = None
+
+    @model_validator(mode="after")
+    def _geometry_is_sane(self) -> BodySampleMessage:
+        if any(abs(value) > POSITION_LIMIT_M for value in self.position_in_world):
+            raise ValueError(
+                f"position_in_world {list(self.position_in_world)} is beyond {POSITION_LIMIT_M} m"
+            )
+        norm = math.sqrt(sum(value * value for value in self.quat_xyzw))
+        if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+            raise ValueError(f"quat_xyzw norm {norm:.4f} is not within {QUAT_NORM_TOLERANCE} of 1")
+        return self
+
+
+class JoystickSampleMessage(_Message):
+    """One joystick reading in the device's own axes, as the bridge's adapter produced it."""
+
+    schema_version: Literal[1] = SCHEMA_VERSION
+    t_sender_s: float = Field(
+        description="the bridge's monotonic clock when its adapter received the reading [s] (latency only)"
+    )
+    deflection: Vector3 = Field(
+        description=f"deflection per device axis, unitless, nominally -1..1, at most {DEFLECTION_LIMIT}"
+    )
+    buttons: tuple[bool, ...] = Field(
+        default=(), max_length=MAX_BUTTONS, description="pressed state of each button, device order"
+    )
+    health: Health = None
+
+    @model_validator(mode="after")
+    def _deflection_is_sane(self) -> JoystickSampleMessage:
+        if any(abs(value) > DEFLECTION_LIMIT for value in self.deflection):
+            raise ValueError(f"deflection {list(self.deflection)} is beyond {DEFLECTION_LIMIT}")
+        return self
+
+
+SampleMessage = BodySampleMessage | JoystickSampleMessage
+M = TypeVar("M", BodySampleMessage, JoystickSampleMessage)
+
+
+def encode_sample(message: SampleMessage) -> bytes:
+    """JSON bytes (UTF-8) of a body or joystick sample message."""
+    return message.model_dump_json().encode()
+
+
+def _decode(model: type[M], payload: bytes | bytearray | memoryview | str) -> M:
+    size = len(payload.encode()) if isinstance(payload, str) else len(payload)
+    if size > MAX_PAYLOAD_BYTES:
+        raise SampleCodecError(f"payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        data = payload if isinstance(payload, str) else bytes(payload)
+        return model.model_validate_json(data)
+    except ValidationError as error:
+        raise SampleCodecError(f"invalid {model.__name__}: {error.errors(include_url=False)}") from error
+    except (ValueError, TypeError, RecursionError) as error:  # defensive: the codec has one error type
+        raise SampleCodecError(f"undecodable {model.__name__}: {error}") from error
+
+
+def decode_body_sample(payload: bytes | bytearray | memoryview | str) -> BodySampleMessage:
+    """Parse and validate a body sample message.
+
+    Args:
+        payload: the JSON text, bytes or str, at most ``MAX_PAYLOAD_BYTES``.
+
+    Returns:
+        The validated message (its quaternion within ``QUAT_NORM_TOLERANCE`` of unit norm, not
+        yet normalised).
+
+    Raises:
+        SampleCodecError: on any oversized, non-UTF-8, malformed or invalid payload (the only
+            exception this function raises).
+    """
+    return _decode(BodySampleMessage, payload)
+
+
+def decode_joystick_sample(payload: bytes | bytearray | memoryview | str) -> JoystickSampleMessage:
+    """Parse and validate a joystick sample message.
+
+    Args:
+        payload: the JSON text, bytes or str, at most ``MAX_PAYLOAD_BYTES``.
+
+    Returns:
+        The validated message.
+
+    Raises:
+        SampleCodecError: on any oversized, non-UTF-8, malformed or invalid payload (the only
+            exception this function raises).
+    """
+    return _decode(JoystickSampleMessage, payload)
+
+
+def body_sample_schema() -> dict[str, Any]:
+    """The JSON schema of :class:`BodySampleMessage` (for ``bodylink schema``)."""
+    return BodySampleMessage.model_json_schema()
+
+
+def joystick_sample_schema() -> dict[str, Any]:
+    """The JSON schema of :class:`JoystickSampleMessage` (for ``bodylink schema``)."""
+    return JoystickSampleMessage.model_json_schema()

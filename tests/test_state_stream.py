@@ -1,0 +1,231 @@
+"""The ``bodylink/state`` stream over real Zenoh obeys the paper's equations.
+
+A daemon runs in this process on the simulated clock (the loopback backend: fake robot, simulated
+operator) and publishes on a hermetic peer session listening on tcp/127.0.0.1:<free port>; a second
+session connects to it and subscribes. What arrives must decode and must satisfy, message to
+message, the control law of the mode (paper Eqs. 3-6):
+
+- body: ``x* = R_W->H x_H->E* + x_W->H`` with the link constant;
+- joystick: ``x*[k] - x*[k-1] = v_J[k] (t[k] - t[k-1])``;
+- dual: ``x_H->E*[k] - x_H->E*[k-1] = R_W->H[k]^T v_J[k] (t[k] - t[k-1])``.
+
+Publishing uses DROP congestion control, so only messages with consecutive ``seq`` are compared.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+from helpers_zenoh import hermetic_config, loopback_endpoint, wait_for_count, wait_until
+
+from daemon.clock import SimulatedClock
+from daemon.config.loader import parse_config
+from daemon.runtime import Daemon
+from protocol.state import StateMessage, decode_state
+
+zenoh = pytest.importorskip("zenoh")
+
+RUN_S = 3.0  # simulated time per run: the operator reacts after ~0.35 s, then moves [s]
+RATE_HZ = 200.0
+TOLERANCE = 1e-9
+
+
+@dataclass
+class StreamRun:
+    """What a subscriber saw of one daemon run.
+
+    Attributes:
+        messages: the decoded messages, in arrival order.
+        ticks: ticks the daemon ran.
+        published: messages the daemon published.
+    """
+
+    messages: list[StateMessage]
+    ticks: int
+    published: int
+
+    def consecutive_pairs(self) -> list[tuple[StateMessage, StateMessage]]:
+        return [(a, b) for a, b in itertools.pairwise(self.messages) if b.seq == a.seq + 1]
+
+
+def stream_run(mode: str, state_rate_hz: float | None = None, duration_s: float = RUN_S) -> StreamRun:
+    """Run a daemon for ``duration_s`` of simulated time and collect its state stream."""
+    endpoint = loopback_endpoint()
+    config = parse_config(
+        {
+            "loop": {"rate_hz": RATE_HZ},
+            "control": {"mode": mode},
+            "zenoh": {"listen": [endpoint], "state_rate_hz": state_rate_hz},
+        },
+        f"<{mode} test config>",
+    )
+    payloads: list[bytes] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: Any) -> None:  # runs on a Zenoh thread
+        with lock:
+            payloads.append(sample.payload.to_bytes())
+
+    def received() -> int:
+        with lock:
+            return len(payloads)
+
+    with Daemon(config, SimulatedClock()) as daemon:
+        publisher = daemon.publisher
+        assert publisher is not None
+        session = zenoh.open(hermetic_config(connect=[endpoint]))
+        try:
+            subscriber = session.declare_subscriber(daemon.keys.state, on_sample)
+            # The run takes well under a second of wall time: start it only once the daemon's
+            # publisher knows about the subscriber, or the whole stream could go to nobody.
+            wait_until(lambda: bool(publisher._publisher.matching_status.matching), "a matching subscriber")
+            asyncio.run(daemon.run(duration_s))
+            # DROP congestion control may lose a few: wait for all, or until nothing more arrives.
+            wait_for_count(received, publisher.published)
+            subscriber.undeclare()
+        finally:
+            session.close()
+        ticks, published = daemon.stats.ticks, publisher.published
+    with lock:
+        messages = [decode_state(payload) for payload in payloads]
+    return StreamRun(messages, ticks, published)
+
+
+@pytest.fixture(scope="module")
+def body_run() -> StreamRun:
+    return stream_run("body")
+
+
+@pytest.fixture(scope="module")
+def joystick_run() -> StreamRun:
+    return stream_run("joystick")
+
+
+@pytest.fixture(scope="module")
+def dual_run() -> StreamRun:
+    return stream_run("dual")
+
+
+@pytest.fixture(scope="module")
+def all_runs(body_run: StreamRun, joystick_run: StreamRun, dual_run: StreamRun) -> tuple[StreamRun, ...]:
+    return (body_run, joystick_run, dual_run)
+
+
+def rotation_of(quat_xyzw: tuple[float, float, float, float]) -> np.ndarray:
+    """R_W->H of a quaternion (x, y, z, w), built column by column as the rotated basis vectors.
+
+    Written independently of ``daemon.geometry`` so the test does not share its code under test:
+    ``q v q*`` as ``v + 2w (u x v) + 2 u x (u x v)``.
+    """
+    q = np.array(quat_xyzw) / np.linalg.norm(quat_xyzw)
+    u, w = q[:3], q[3]
+    columns = [e + 2.0 * w * np.cross(u, e) + 2.0 * np.cross(u, np.cross(u, e)) for e in np.eye(3)]
+    return np.column_stack(columns)
+
+
+def angle_between(a_xyzw: tuple[float, ...], b_xyzw: tuple[float, ...]) -> float:
+    """Rotation angle between two unit quaternions [rad]."""
+    return 2.0 * math.acos(min(1.0, abs(float(np.dot(a_xyzw, b_xyzw)))))
+
+
+def tracking(message: StateMessage) -> bool:
+    return message.status == "tracking" and message.body_pose_in_world is not None
+
+
+def body_tip(message: StateMessage) -> np.ndarray:
+    """Eqs. 4-5 applied to the message's own body pose and link [m]."""
+    assert message.body_pose_in_world is not None
+    pose = message.body_pose_in_world
+    tip = rotation_of(pose.quat_xyzw) @ np.array(message.link_in_body) + np.array(pose.position)
+    return np.asarray(tip, dtype=np.float64)
+
+
+# --- the stream itself ----------------------------------------------------------------------------
+
+
+def test_stream_arrives_decoded_and_in_order(all_runs: tuple[StreamRun, ...]) -> None:
+    for run in all_runs:
+        assert run.ticks == pytest.approx(RUN_S * RATE_HZ, abs=1)
+        assert run.published == run.ticks, "state_rate_hz null publishes every tick"
+        # Loopback TCP with one subscriber: nearly all arrive (DROP may lose a few).
+        assert len(run.messages) >= 0.9 * run.published
+        seqs = [m.seq for m in run.messages]
+        assert all(b > a for a, b in itertools.pairwise(seqs)), "seq increases"
+        times = [m.t for m in run.messages]
+        assert all(b > a for a, b in itertools.pairwise(times))
+        assert len(run.consecutive_pairs()) >= 0.8 * run.published
+        # The seq is the tick counter on the simulated clock's grid (t0 = 0).
+        for message in run.messages:
+            assert message.t == pytest.approx(message.seq / RATE_HZ, abs=TOLERANCE)
+
+
+# --- the paper's equations, message to message ----------------------------------------------------
+
+
+def test_body_mode_tip_is_the_body_pose_applied_to_a_constant_link(body_run: StreamRun) -> None:
+    messages = [m for m in body_run.messages if tracking(m)]
+    assert len(messages) >= 0.9 * len(body_run.messages)
+    link = np.array(messages[0].link_in_body)
+    for message in messages:
+        np.testing.assert_allclose(message.link_in_body, link, rtol=0.0, atol=TOLERANCE)
+        np.testing.assert_allclose(message.desired_position_in_world, body_tip(message), atol=TOLERANCE)
+        assert message.joystick_velocity_in_world == (0.0, 0.0, 0.0)
+    # Not vacuous: the body turned and the tip went somewhere.
+    assert np.ptp([m.desired_position_in_world for m in messages], axis=0).max() > 0.02
+    first = messages[0].body_pose_in_world
+    assert first is not None
+    angles = [angle_between(m.body_pose_in_world.quat_xyzw, first.quat_xyzw) for m in messages]  # type: ignore[union-attr]
+    assert max(angles) > math.radians(2.0)
+
+
+def test_joystick_mode_integrates_the_joystick_velocity(joystick_run: StreamRun) -> None:
+    pairs = joystick_run.consecutive_pairs()
+    moving = 0
+    for previous, current in pairs:
+        dt_s = current.t - previous.t
+        assert dt_s == pytest.approx(1.0 / RATE_HZ, abs=TOLERANCE)
+        velocity = np.array(current.joystick_velocity_in_world)
+        step = np.subtract(current.desired_position_in_world, previous.desired_position_in_world)
+        np.testing.assert_allclose(step, velocity * dt_s, rtol=0.0, atol=TOLERANCE)
+        moving += bool(np.any(velocity))
+    assert moving >= 50, "the simulated operator pushed the joystick for a while"
+
+
+def test_dual_mode_grows_the_link_by_the_joystick_velocity_in_the_body_frame(dual_run: StreamRun) -> None:
+    pairs = [(a, b) for a, b in dual_run.consecutive_pairs() if tracking(a) and tracking(b)]
+    assert len(pairs) >= 0.8 * len(dual_run.messages)
+    moving = 0
+    for previous, current in pairs:
+        assert current.body_pose_in_world is not None
+        dt_s = current.t - previous.t
+        velocity = np.array(current.joystick_velocity_in_world)
+        rotation = rotation_of(current.body_pose_in_world.quat_xyzw)
+        growth = np.subtract(current.link_in_body, previous.link_in_body)
+        np.testing.assert_allclose(growth, rotation.T @ velocity * dt_s, rtol=0.0, atol=TOLERANCE)
+        np.testing.assert_allclose(current.desired_position_in_world, body_tip(current), atol=TOLERANCE)
+        moving += bool(np.any(velocity))
+    assert moving >= 20, "the simulated operator used the joystick in dual mode"
+    links = np.array([current.link_in_body for _, current in pairs])
+    assert np.ptp(links, axis=0).max() > 0.001, "the link changed length or direction"
+
+
+# --- decimation -----------------------------------------------------------------------------------
+
+
+def test_state_rate_decimates_to_every_fourth_tick() -> None:
+    run = stream_run("dual", state_rate_hz=50.0, duration_s=2.0)
+    assert run.ticks == 400
+    assert run.published == 100
+    assert len(run.messages) >= 90
+    assert all(m.seq % 4 == 0 for m in run.messages)
+    pairs = [(a, b) for a, b in itertools.pairwise(run.messages) if b.seq == a.seq + 4]
+    assert len(pairs) >= 80
+    for previous, current in pairs:
+        assert current.t - previous.t == pytest.approx(0.02, abs=TOLERANCE)
