@@ -37,7 +37,6 @@ class KortexRobotConfig(StrictModel):
         close_step_timeout_s: bound on each step of ``close()`` (close a session, disconnect) [s].
     """
 
-
     kind: Literal["kortex"] = "kortex"
     ip_address: str = Field("192.168.1.10", description="robot address (IPv4 or IPv6)")
     username: str = Field("admin", min_length=1, description="Kortex user name")

@@ -165,7 +165,8 @@ class FakeRobot:
         times = [horizon_s]
         if self.lag_s > 0.0:
             v0 = self._velocities_rad_s
-            with np.errstate(divide="ignore", invalid="ignore"):
+            # A zero or tiny command has no turning point: the division's inf/nan are filtered below.
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 ratio = (v0 - command) / (-command)
                 turning_s = np.where(
                     ratio > 1.0, self.lag_s * np.log(np.where(ratio > 1.0, ratio, 1.0)), np.inf

@@ -17,8 +17,6 @@ from adapters.config_base import StrictModel
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
-
-
 def _ipv4(text: str) -> str:
     try:
         ipaddress.IPv4Address(text)

@@ -35,7 +35,6 @@ class SpaceMouseConfig(StrictModel):
         reconnect_interval_s: after an unplug, at most one reconnection attempt per this long [s].
     """
 
-
     kind: Literal["spacemouse"] = "spacemouse"
     device_name: str | None = Field(
         default=None,

@@ -1,0 +1,211 @@
+"""daemon.servo.robot_model: forward kinematics, Jacobians and limits of the Gen3 and Jaco 2 models.
+
+Reference poses come from Kinova's published descriptions (shared reference ``kinova.md``); the
+Jacobian is checked against finite differences of the forward kinematics (positions for the linear
+rows, the rotation's log for the angular rows); the Gen3 is cross-checked against the classic DH
+table of Kinova's user guide, an independent parametrisation.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from importlib import resources
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from daemon.geometry.rotations import matrix_to_axis_angle
+from daemon.servo.robot_model import MODEL_SPECS, RobotModel
+
+MM = 1e-3
+
+REFERENCE_POSES = [
+    ("gen3", np.zeros(7), (0.0, -0.0249, 1.1874)),
+    ("gen3", np.deg2rad([0.0, 15.0, 180.0, -130.0, 0.0, 55.0, 90.0]), (0.4567, 0.0014, 0.4337)),
+    ("jaco2", np.array([0.0, np.pi, np.pi, 0.0, np.pi, 0.0]), (0.0098, 0.0, 1.2603)),
+    ("jaco2", np.deg2rad([275.0, 167.5, 57.5, 240.0, 82.5, 75.0]), (0.1071, -0.2269, 0.4583)),
+]
+
+
+@pytest.mark.parametrize(("name", "angles_rad", "expected_m"), REFERENCE_POSES)
+def test_forward_kinematics_matches_reference_poses(
+    models: dict[str, RobotModel], name: str, angles_rad: np.ndarray, expected_m: tuple[float, ...]
+) -> None:
+    assert_allclose(models[name].effector_pose(angles_rad).position, expected_m, atol=MM)
+
+
+@pytest.mark.parametrize(
+    ("name", "nq", "nv", "continuous"),
+    [
+        ("gen3", 11, 7, [True, False, True, False, True, False, True]),
+        ("jaco2", 9, 6, [True, False, False, True, False, True]),
+    ],
+)
+def test_dimensions(
+    models: dict[str, RobotModel], name: str, nq: int, nv: int, continuous: list[bool]
+) -> None:
+    """A continuous joint is a unit-circle joint in Pinocchio: two coefficients, one velocity."""
+    model = models[name]
+    assert model.joint_count == nv
+    start = model.start_joint_positions_rad
+    assert model.configuration(start).shape == (nq,)
+    _, jacobian = model.effector_pose_and_jacobian(start)
+    assert jacobian.shape == (6, nv)
+    assert model.continuous_joints.tolist() == continuous
+
+
+def _random_angles(model: RobotModel, rng: np.random.Generator) -> np.ndarray:
+    lower = np.where(np.isfinite(model.lower_limits_rad), model.lower_limits_rad, -np.pi)
+    upper = np.where(np.isfinite(model.upper_limits_rad), model.upper_limits_rad, np.pi)
+    return rng.uniform(lower, upper)
+
+
+@pytest.mark.parametrize("name", ["gen3", "jaco2"])
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_jacobian_matches_finite_differences(models: dict[str, RobotModel], name: str, seed: int) -> None:
+    """Rows 0-2: d(position)/dq; rows 3-5: log(R(q + h e_i) R(q - h e_i)^T) / 2h, both in the base frame."""
+    model = models[name]
+    angles = _random_angles(model, np.random.default_rng(seed))
+    pose, jacobian = model.effector_pose_and_jacobian(angles)
+    step = 1e-6
+    numeric = np.zeros_like(jacobian)
+    for i in range(model.joint_count):
+        delta = np.zeros(model.joint_count)
+        delta[i] = step
+        plus, minus = model.effector_pose(angles + delta), model.effector_pose(angles - delta)
+        numeric[:3, i] = (plus.position - minus.position) / (2.0 * step)
+        numeric[3:, i] = matrix_to_axis_angle(plus.rotation @ minus.rotation.T) / (2.0 * step)
+    assert_allclose(jacobian, numeric, atol=1e-6)
+    # The Jacobian call and the plain FK agree on the pose.
+    plain = model.effector_pose(angles)
+    assert_allclose(pose.position, plain.position, atol=1e-12)
+    assert_allclose(pose.rotation, plain.rotation, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["gen3", "jaco2"])
+def test_continuous_joints_wrap(models: dict[str, RobotModel], name: str) -> None:
+    """angle and angle + 2 pi are the same configuration for a continuous joint (cos, sin in q)."""
+    model = models[name]
+    angles = model.start_joint_positions_rad
+    reference = model.effector_pose(angles)
+    for i in np.flatnonzero(model.continuous_joints):
+        for turns in (1, -1, 3):
+            wrapped = angles.copy()
+            wrapped[i] += 2.0 * np.pi * turns
+            assert_allclose(model.configuration(wrapped), model.configuration(angles), atol=1e-12)
+            pose = model.effector_pose(wrapped)
+            assert_allclose(pose.position, reference.position, atol=1e-12)
+            assert_allclose(pose.rotation, reference.rotation, atol=1e-12)
+    # Each continuous joint appears in q as a (cos, sin) pair, never as a raw angle.
+    q = model.configuration(angles)
+    for k, angle in zip(_circular_q_indices(model), angles[model.continuous_joints], strict=True):
+        assert_allclose(q[k : k + 2], [np.cos(angle), np.sin(angle)], atol=1e-12)
+    unit_pairs = [q[k] ** 2 + q[k + 1] ** 2 for k in _circular_q_indices(model)]
+    assert_allclose(unit_pairs, 1.0)
+
+
+def _circular_q_indices(model: RobotModel) -> list[int]:
+    """Index in q of the cos coefficient of each continuous joint, from the configuration layout."""
+    indices, position = [], 0
+    for circular in model.continuous_joints:
+        if circular:
+            indices.append(position)
+            position += 2
+        else:
+            position += 1
+    return indices
+
+
+def _urdf_joints(name: str) -> list[ET.Element]:
+    text = resources.files("daemon.servo").joinpath("models", MODEL_SPECS[name].urdf).read_text()
+    return [joint for joint in ET.fromstring(text).iter("joint") if joint.get("type") != "fixed"]
+
+
+@pytest.mark.parametrize("name", ["gen3", "jaco2"])
+def test_joint_limits_come_from_the_urdf(models: dict[str, RobotModel], name: str) -> None:
+    model = models[name]
+    joints = _urdf_joints(name)
+    assert len(joints) == model.joint_count
+    for i, joint in enumerate(joints):
+        limit = joint.find("limit")
+        assert limit is not None
+        assert model.velocity_limits_rad_s[i] == pytest.approx(float(limit.get("velocity", "nan")))
+        if joint.get("type") == "continuous":
+            assert model.continuous_joints[i]
+            assert model.lower_limits_rad[i] == -np.inf
+            assert model.upper_limits_rad[i] == np.inf
+        else:
+            assert not model.continuous_joints[i]
+            assert model.lower_limits_rad[i] == pytest.approx(float(limit.get("lower", "nan")))
+            assert model.upper_limits_rad[i] == pytest.approx(float(limit.get("upper", "nan")))
+
+
+def test_gen3_limits_match_the_published_table(gen3: RobotModel) -> None:
+    revolute = ~gen3.continuous_joints
+    assert_allclose(gen3.upper_limits_rad[revolute], [2.24, 2.57, 2.09])
+    assert_allclose(gen3.lower_limits_rad[revolute], [-2.24, -2.57, -2.09])
+    assert_allclose(gen3.velocity_limits_rad_s, [1.3963] * 4 + [1.2218] * 3)
+
+
+def test_jaco2_limits_match_the_published_table(jaco2: RobotModel) -> None:
+    revolute = ~jaco2.continuous_joints
+    assert_allclose(jaco2.lower_limits_rad[revolute], [0.8203, 0.3316, 0.5236])
+    assert_allclose(jaco2.upper_limits_rad[revolute], [5.4629, 5.9516, 5.7596])
+    assert_allclose(jaco2.velocity_limits_rad_s, [0.6283] * 3 + [0.8378] * 3)
+
+
+@pytest.mark.parametrize("name", ["gen3", "jaco2"])
+def test_start_pose_is_inside_the_limits_and_not_singular(models: dict[str, RobotModel], name: str) -> None:
+    model = models[name]
+    start = model.start_joint_positions_rad
+    assert np.all(start > model.lower_limits_rad + 0.1)
+    assert np.all(start < model.upper_limits_rad - 0.1)
+    _, jacobian = model.effector_pose_and_jacobian(start)
+    assert np.linalg.svd(jacobian, compute_uv=False).min() > 0.05
+
+
+def _dh(alpha: float, a: float, d: float, theta: float) -> np.ndarray:
+    ca, sa, ct, st_ = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
+    return np.array(
+        [[ct, -st_ * ca, st_ * sa, a * ct], [st_, ct * ca, -ct * sa, a * st_], [0, sa, ca, d], [0, 0, 0, 1]]
+    )
+
+
+def _gen3_dh(q: np.ndarray) -> np.ndarray:
+    """The Gen3 user guide's classic DH table (alpha, a, d, theta), base to tool."""
+    pi = np.pi
+    rows = [
+        (pi, 0.0, 0.0, 0.0),
+        (pi / 2, 0.0, -(0.1564 + 0.1284), q[0]),
+        (pi / 2, 0.0, -(0.0054 + 0.0064), q[1] + pi),
+        (pi / 2, 0.0, -(0.2104 + 0.2104), q[2] + pi),
+        (pi / 2, 0.0, -(0.0064 + 0.0064), q[3] + pi),
+        (pi / 2, 0.0, -(0.2084 + 0.1059), q[4] + pi),
+        (pi / 2, 0.0, 0.0, q[5] + pi),
+        (pi, 0.0, -(0.1059 + 0.0615), q[6] + pi),
+    ]
+    transform = np.eye(4)
+    for row in rows:
+        transform = transform @ _dh(*row)
+    return transform
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_gen3_agrees_with_the_dh_table(gen3: RobotModel, seed: int) -> None:
+    angles = _random_angles(gen3, np.random.default_rng(seed))
+    transform = _gen3_dh(angles)
+    pose = gen3.effector_pose(angles)
+    assert_allclose(pose.position, transform[:3, 3], atol=MM)
+    assert_allclose(pose.rotation, transform[:3, :3], atol=1e-9)
+
+
+def test_bad_inputs_are_rejected(gen3: RobotModel) -> None:
+    with pytest.raises(ValueError, match="unknown robot model"):
+        RobotModel("ur5")
+    with pytest.raises(ValueError, match="7 joints"):
+        gen3.configuration(np.zeros(6))

@@ -1,0 +1,272 @@
+"""daemon.link.virtual_link: the paper's three modes and the re-anchoring rule, as property tests.
+
+Every test runs :class:`VirtualLink` for many steps over a random body trajectory (small random
+increments of rotation and position per step, as a tracked thorax moves between two samples) and
+random joystick velocities, and checks the paper's identities (Section "Teleoperation control
+modes", Eqs. 3-6):
+
+- dual mode equals joystick mode when the body is still, and body mode when the joystick rests;
+- body mode is a rigid link: desired = R(body) link + p(body) with a constant link;
+- joystick mode moves the desired point by v dt exactly; dual mode moves the link by R^T v dt;
+- re-attaching, switching mode and losing/recovering the body pose never make the desired point jump.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from numpy.testing import assert_allclose
+
+from daemon.geometry.rotations import RigidPose, axis_angle_to_matrix, matrix_to_axis_angle
+from daemon.link.equations import shape_link
+from daemon.link.virtual_link import MODES, ControlMode, VirtualLink
+
+ROTATION_STEP_RAD = 0.03  # largest rotation increment per axis between two body samples
+POSITION_STEP_M = 0.01  # largest translation increment per axis between two body samples
+ATOL_M = 1e-9
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A body trajectory, a joystick sequence of the same length, a step and the effector at t0."""
+
+    poses: list[RigidPose]
+    velocities_in_world: np.ndarray  # (n, 3) [m/s]
+    dt_s: float
+    start_position_in_world: np.ndarray
+
+
+def _trajectory(start: RigidPose, increments: np.ndarray) -> list[RigidPose]:
+    poses = []
+    rotation, position = start.rotation, start.position
+    for increment in increments:
+        rotation = rotation @ axis_angle_to_matrix(ROTATION_STEP_RAD * increment[:3])
+        position = position + POSITION_STEP_M * increment[3:]
+        poses.append(RigidPose(position.copy(), rotation.copy()))
+    return poses
+
+
+unit = st.floats(-1.0, 1.0, allow_nan=False)
+start_poses = st.builds(
+    lambda position, rotation_vector: RigidPose(position, axis_angle_to_matrix(rotation_vector)),
+    arrays(np.float64, (3,), elements=st.floats(-2.0, 2.0)),
+    arrays(np.float64, (3,), elements=st.floats(-1.8, 1.8)),
+)
+
+
+@st.composite
+def scenarios(draw: st.DrawFn, still_body: bool = False, resting_joystick: bool = False) -> Scenario:
+    steps = draw(st.integers(2, 80))
+    start = draw(start_poses)
+    if still_body:
+        poses = [start] * steps
+    else:
+        poses = _trajectory(start, draw(arrays(np.float64, (steps, 6), elements=unit)))
+    if resting_joystick:
+        velocities = np.zeros((steps, 3))
+    else:
+        velocities = 0.3 * draw(arrays(np.float64, (steps, 3), elements=unit))
+    dt_s = draw(st.floats(0.001, 0.05))
+    effector = draw(arrays(np.float64, (3,), elements=st.floats(-1.0, 1.0)))
+    return Scenario(poses, velocities, dt_s, effector)
+
+
+def _run(mode: ControlMode, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Desired positions and links, one row per step."""
+    link = VirtualLink(mode, scenario.start_position_in_world)
+    desired, links = [], []
+    for pose, velocity in zip(scenario.poses, scenario.velocities_in_world, strict=True):
+        output = link.step(pose, velocity, scenario.dt_s)
+        assert not output.holding
+        desired.append(output.desired_position_in_world)
+        links.append(output.link_in_body)
+    return np.array(desired), np.array(links)
+
+
+# The paper's equivalences ------------------------------------------------------------------------
+@settings(max_examples=60, deadline=None)
+@given(scenarios(still_body=True))
+def test_dual_equals_joystick_when_body_is_still(scenario: Scenario) -> None:
+    dual, _ = _run("dual", scenario)
+    joystick, _ = _run("joystick", scenario)
+    assert_allclose(dual, joystick, atol=ATOL_M)
+    # ... and both are Eq. 3: the start plus the integral of the joystick velocity.
+    integral = np.cumsum(scenario.velocities_in_world * scenario.dt_s, axis=0)
+    assert_allclose(joystick, scenario.start_position_in_world + integral, atol=ATOL_M)
+
+
+@settings(max_examples=60, deadline=None)
+@given(scenarios(resting_joystick=True))
+def test_dual_equals_body_when_joystick_rests(scenario: Scenario) -> None:
+    dual, dual_links = _run("dual", scenario)
+    body, body_links = _run("body", scenario)
+    assert_allclose(dual, body, atol=ATOL_M)
+    assert_allclose(dual_links, body_links, atol=ATOL_M)
+
+
+@settings(max_examples=60, deadline=None)
+@given(scenarios())
+def test_body_mode_is_a_rigid_link(scenario: Scenario) -> None:
+    """Eq. 4: desired = R(body) link + p(body), with the link shaped at t0 from the effector."""
+    desired, links = _run("body", scenario)
+    first = scenario.poses[0]
+    link_t0 = shape_link(first.rotation, first.position, scenario.start_position_in_world)
+    assert_allclose(links, np.broadcast_to(link_t0, links.shape), atol=ATOL_M)
+    assert_allclose(desired[0], scenario.start_position_in_world, atol=ATOL_M)  # no jump at t0
+    for pose, point in zip(scenario.poses, desired, strict=True):
+        assert_allclose(point, pose.transform_point(link_t0), atol=ATOL_M)
+
+
+@settings(max_examples=60, deadline=None)
+@given(scenarios(), st.booleans())
+def test_joystick_mode_moves_desired_by_v_dt(scenario: Scenario, with_body: bool) -> None:
+    """Eq. 3, one step at a time; the body pose (present or not) plays no part."""
+    link = VirtualLink("joystick", scenario.start_position_in_world)
+    previous = scenario.start_position_in_world
+    for pose, velocity in zip(scenario.poses, scenario.velocities_in_world, strict=True):
+        output = link.step(pose if with_body else None, velocity, scenario.dt_s)
+        assert not output.holding
+        assert_allclose(output.desired_position_in_world - previous, velocity * scenario.dt_s, atol=1e-12)
+        assert_allclose(output.joystick_velocity_in_world, velocity)
+        if with_body:  # the displayed link runs from the body to the desired point
+            assert_allclose(
+                pose.transform_point(output.link_in_body), output.desired_position_in_world, atol=ATOL_M
+            )
+        previous = output.desired_position_in_world
+
+
+@settings(max_examples=60, deadline=None)
+@given(scenarios())
+def test_dual_mode_moves_link_by_rotated_velocity(scenario: Scenario) -> None:
+    """Eq. 6: x_H->E*(t + dt) = x_H->E*(t) + R_W->H(t)^T v dt, and Eq. 5 for the tip."""
+    desired, links = _run("dual", scenario)
+    first = scenario.poses[0]
+    link_t0 = shape_link(first.rotation, first.position, scenario.start_position_in_world)
+    dt_s = scenario.dt_s
+    assert_allclose(
+        links[0], link_t0 + first.rotation.T @ scenario.velocities_in_world[0] * dt_s, atol=ATOL_M
+    )
+    for k in range(1, len(links)):
+        rotation = scenario.poses[k].rotation
+        expected_growth = rotation.T @ scenario.velocities_in_world[k] * dt_s
+        assert_allclose(links[k] - links[k - 1], expected_growth, atol=ATOL_M)
+        assert_allclose(desired[k], scenario.poses[k].transform_point(links[k]), atol=ATOL_M)
+
+
+# No jumps ----------------------------------------------------------------------------------------
+EVENTS = ("none", "none", "none", "none", "reattach", "lost", "lost", *MODES)
+
+
+@settings(max_examples=100, deadline=None)
+@given(scenarios(), st.sampled_from(MODES), st.data())
+def test_reattach_mode_switch_and_body_loss_never_jump(
+    scenario: Scenario, initial_mode: ControlMode, data: st.DataObject
+) -> None:
+    """At every re-anchoring the desired point moves by exactly the joystick's v dt (zero in body
+    mode); between re-anchorings it moves no more than the body motion and the joystick allow."""
+    events = data.draw(
+        st.lists(st.sampled_from(EVENTS), min_size=len(scenario.poses), max_size=len(scenario.poses))
+    )
+    link = VirtualLink(initial_mode, scenario.start_position_in_world)
+    dt_s = scenario.dt_s
+    previous_desired = scenario.start_position_in_world
+    previous_link: np.ndarray | None = None
+    previous_pose: RigidPose | None = None
+    anchor_due = True  # t0
+    for pose, velocity, event in zip(scenario.poses, scenario.velocities_in_world, events, strict=True):
+        if event == "reattach":
+            link.reattach()
+            anchor_due = True
+        elif event in MODES:
+            anchor_due = anchor_due or event != link.mode
+            link.set_mode(event)
+            assert link.mode == event
+        body = None if event == "lost" else pose
+        output = link.step(body, velocity, dt_s)
+        delta = output.desired_position_in_world - previous_desired
+        applied = output.joystick_velocity_in_world
+
+        if link.mode == "joystick":
+            assert not output.holding
+            assert_allclose(delta, velocity * dt_s, atol=1e-12)
+            anchor_due = True  # leaving joystick mode re-anchors
+        elif body is None:
+            assert output.holding
+            assert_allclose(delta, np.zeros(3), atol=0.0)  # holds exactly
+            assert_allclose(applied, np.zeros(3))
+            anchor_due = True  # the body's return re-anchors
+        elif anchor_due:
+            assert not output.holding
+            assert_allclose(delta, applied * dt_s, atol=ATOL_M)
+            anchor_due = False
+        else:
+            # Continuity: |(R_k - R_k-1) l| <= angle |l|, plus the body's translation and the joystick.
+            assert previous_pose is not None and previous_link is not None
+            turn = float(np.linalg.norm(matrix_to_axis_angle(pose.rotation @ previous_pose.rotation.T)))
+            bound = (
+                turn * float(np.linalg.norm(previous_link))
+                + float(np.linalg.norm(pose.position - previous_pose.position))
+                + float(np.linalg.norm(applied)) * dt_s
+            )
+            assert float(np.linalg.norm(delta)) <= bound + ATOL_M
+        uses_joystick = link.mode == "joystick" or (link.mode == "dual" and body is not None)
+        assert_allclose(applied, velocity if uses_joystick else np.zeros(3))
+        previous_desired = output.desired_position_in_world
+        previous_link = output.link_in_body
+        previous_pose = body
+
+
+@pytest.mark.parametrize("mode", ["body", "dual"])
+@settings(max_examples=60, deadline=None)
+@given(scenario=scenarios(), lost_steps=st.integers(1, 30), moved_while_lost=start_poses)
+def test_link_reanchors_after_body_loss_without_jump(
+    mode: ControlMode, scenario: Scenario, lost_steps: int, moved_while_lost: RigidPose
+) -> None:
+    """The body pose drops out (occlusion), the participant moves meanwhile, the pose comes back:
+    the desired point holds during the loss, then continues from where it was, with a new link."""
+    link = VirtualLink(mode, scenario.start_position_in_world)
+    for pose, velocity in zip(scenario.poses, scenario.velocities_in_world, strict=True):
+        link.step(pose, velocity, scenario.dt_s)
+    held = link.desired_position_in_world
+    for _ in range(lost_steps):
+        output = link.step(None, np.array([0.2, -0.1, 0.3]), scenario.dt_s)  # the joystick is ignored
+        assert output.holding
+        assert_allclose(output.desired_position_in_world, held, atol=0.0)
+        assert_allclose(output.joystick_velocity_in_world, np.zeros(3))
+
+    back = link.step(moved_while_lost, np.zeros(3), scenario.dt_s)
+    assert not back.holding
+    assert_allclose(back.desired_position_in_world, held, atol=ATOL_M)
+    new_link = shape_link(moved_while_lost.rotation, moved_while_lost.position, held)
+    assert_allclose(back.link_in_body, new_link, atol=ATOL_M)
+    # From then on the new rigid link carries the point.
+    turned = RigidPose(
+        moved_while_lost.position + 0.05, moved_while_lost.rotation @ axis_angle_to_matrix([0, 0, 0.2])
+    )
+    after = link.step(turned, np.zeros(3), scenario.dt_s)
+    assert_allclose(after.desired_position_in_world, turned.transform_point(new_link), atol=ATOL_M)
+
+
+def test_mode_switch_to_the_same_mode_keeps_the_link() -> None:
+    pose = RigidPose(np.array([1.0, 0.0, 1.0]), np.eye(3))
+    link = VirtualLink("body", np.array([0.5, 0.0, 0.5]))
+    first = link.step(pose, np.zeros(3), 0.01)
+    link.set_mode("body")
+    moved = RigidPose(np.array([1.1, 0.0, 1.0]), np.eye(3))
+    second = link.step(moved, np.zeros(3), 0.01)
+    assert_allclose(second.link_in_body, first.link_in_body)
+    assert_allclose(second.desired_position_in_world, [0.6, 0.0, 0.5], atol=1e-12)
+
+
+def test_outputs_are_copies() -> None:
+    link = VirtualLink("dual", np.zeros(3))
+    output = link.step(RigidPose.identity(), np.zeros(3), 0.01)
+    output.desired_position_in_world[:] = 5.0
+    output.link_in_body[:] = 5.0
+    link.desired_position_in_world[:] = 5.0
+    assert_allclose(link.step(RigidPose.identity(), np.zeros(3), 0.01).desired_position_in_world, np.zeros(3))
