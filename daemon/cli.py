@@ -122,13 +122,15 @@ def _run(config: Config, args: argparse.Namespace) -> int:
             print(("\r" if interactive else "") + target_line(result, total), flush=True)
 
         pipeline.on_target_reached.append(reached)
-        next_status_s = [clock.now()]
+        started_s = clock.now()
+        next_status_s = [started_s]
 
         def status(now_s: float) -> None:
             if now_s < next_status_s[0]:
                 return
             next_status_s[0] = now_s + status_every_s
-            print(_status_line(daemon, now_s), end="\r" if interactive else "\n", flush=True)
+            elapsed_s = now_s - started_s
+            print(_status_line(daemon, elapsed_s), end="\r" if interactive else "\n", flush=True)
 
         async def main() -> None:
             loop = asyncio.get_running_loop()
@@ -144,7 +146,8 @@ def _run(config: Config, args: argparse.Namespace) -> int:
         )
         print(summary_table(pipeline.mode, results))
         stats = daemon.stats
-        print(f"ticks {stats.ticks}, missed ticks {stats.missed_ticks}, daemon time {clock.now():.1f} s")
+        run_time_s = clock.now() - started_s
+        print(f"ticks {stats.ticks}, missed ticks {stats.missed_ticks}, run time {run_time_s:.1f} s")
         if args.summary:
             extra = {
                 "clock": args.clock,
@@ -156,8 +159,9 @@ def _run(config: Config, args: argparse.Namespace) -> int:
     return 0
 
 
-def _status_line(daemon: Any, now_s: float) -> str:
+def _status_line(daemon: Any, elapsed_s: float) -> str:
     state = daemon.pipeline.last_state
+    now_s = elapsed_s
     if state is None:
         return f"[{now_s:8.1f} s] starting"
     import numpy as np

@@ -191,7 +191,7 @@ def test_duration_ends_a_sim_run_early_and_reports_unreached_targets(runs: dict[
     assert len(target_lines(run.stdout)) == len(reached)
     row = final_table_row(run.stdout)
     assert row[:2] == ["body", f"{len(reached)}/{TARGETS}"]
-    assert "daemon time 12.0 s" in run.stdout
+    assert "run time 12.0 s" in run.stdout
 
 
 # --- in-process: arguments and start failures (no full trial) ---------------------------------------

@@ -104,8 +104,6 @@ def test_continuous_joints_wrap(models: dict[str, RobotModel], name: str) -> Non
     q = model.configuration(angles)
     for k, angle in zip(_circular_q_indices(model), angles[model.continuous_joints], strict=True):
         assert_allclose(q[k : k + 2], [np.cos(angle), np.sin(angle)], atol=1e-12)
-    unit_pairs = [q[k] ** 2 + q[k + 1] ** 2 for k in _circular_q_indices(model)]
-    assert_allclose(unit_pairs, 1.0)
 
 
 def _circular_q_indices(model: RobotModel) -> list[int]:
