@@ -30,6 +30,7 @@ from typing import Any
 from adapters import registry
 from adapters.base import AdapterError, JoystickSample, PoseSample
 from adapters.bridge.config import check_bridge_name
+from adapters.zenoh_input import ZENOH_INSTALL_HINT
 from daemon.config.models import Config
 from daemon.output.zenoh_session import ZenohError, open_session
 from protocol.keys import Keys
@@ -240,7 +241,7 @@ def run_bridge(config: Config, slot: str, name: str, rate_hz: float, stop: Calla
     try:
         import zenoh
     except ImportError:
-        _fail("needs the Zenoh Python bindings: pip install 'eclipse-zenoh>=1.0,<2'")
+        _fail(ZENOH_INSTALL_HINT)
         return EXIT_FAILURE
     key = Keys(config.zenoh.prefix).bridged_input(slot, name)
     try:

@@ -19,15 +19,15 @@ these names: the daemon's body and joystick timeouts judge the receive stamps.
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 import numpy as np
 
-from adapters.base import AdapterInitError, AdapterUnavailable, JoystickSample, LatestValue, PoseSample
+from adapters.base import AdapterInitError, JoystickSample, LatestValue, PoseSample
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
 from adapters.registry import AdapterContext
+from adapters.zenoh_input import daemon_session, payload_callback, undeclare_quietly
 from protocol.keys import Keys
 from protocol.samples import MAX_PAYLOAD_BYTES, SampleCodecError, decode_body_sample, decode_joystick_sample
 
@@ -56,7 +56,6 @@ class _BridgedInput(Generic[S]):
         self.key = Keys(context.key_prefix).bridged_input(slot, name)
         self._mailbox: LatestValue[_Received[S]] = LatestValue()
         self._subscriber: Any = None
-        self._put_kind: Any = None
 
     def open(self) -> None:
         """Declare the subscriber on the daemon's Zenoh session.
@@ -67,27 +66,18 @@ class _BridgedInput(Generic[S]):
         """
         if self._subscriber is not None:
             return
+        session, put_kind = daemon_session(self._context, ADAPTER, self.key)
+        on_sample = payload_callback(
+            self._context.now_s, put_kind, MAX_PAYLOAD_BYTES, self.handle_payload, self._mailbox.count_dropped
+        )
         try:
-            import zenoh
-        except ImportError as error:
-            raise AdapterUnavailable(
-                ADAPTER, "needs the Zenoh Python bindings: pip install 'eclipse-zenoh>=1.0,<2'"
-            ) from error
-        session = self._context.zenoh_session() if self._context.zenoh_session is not None else None
-        if session is None:
-            raise AdapterInitError(ADAPTER, f"{self.key} arrives over Zenoh: set zenoh.enabled: true")
-        self._put_kind = zenoh.SampleKind.PUT
-        try:
-            self._subscriber = session.declare_subscriber(self.key, self._on_sample)
+            self._subscriber = session.declare_subscriber(self.key, on_sample)
         except Exception as error:  # zenoh.ZError and anything the binding raises
             raise AdapterInitError(ADAPTER, f"cannot subscribe to {self.key}: {error}") from error
 
     def close(self) -> None:
         """Undeclare the subscriber (the session is the daemon's: it stays open). Idempotent."""
-        if self._subscriber is not None:
-            # The session may already be closed: then there is nothing left to release.
-            with contextlib.suppress(Exception):
-                self._subscriber.undeclare()
+        undeclare_quietly(self._subscriber)
         self._subscriber = None
 
     def latest(self, now_s: float) -> S | None:
@@ -128,20 +118,6 @@ class _BridgedInput(Generic[S]):
 
     def _last(self) -> _Received[S] | None:
         return self._mailbox.get()
-
-    def _on_sample(self, sample: Any) -> None:
-        # Runs on a Zenoh thread: stamp first, and let nothing escape.
-        try:
-            receive_time_s = self._context.now_s()
-            if sample.kind != self._put_kind:
-                return  # a DELETE on the key carries no sample
-            zbytes = sample.payload
-            if len(zbytes) > MAX_PAYLOAD_BYTES:  # reject before copying it out of Zenoh
-                self._mailbox.count_dropped()
-                return
-            self.handle_payload(zbytes.to_bytes(), receive_time_s)
-        except Exception:
-            self._mailbox.count_dropped()
 
 
 class BridgedBodySource(_BridgedInput[PoseSample]):

@@ -20,16 +20,16 @@ then ``health()`` never uses a post-jump sample without also seeing the flag.
 
 from __future__ import annotations
 
-import contextlib
 import threading
 from typing import Any
 
 import numpy as np
 
-from adapters.base import AdapterInitError, AdapterUnavailable, LatestValue, PoseSample
+from adapters.base import AdapterInitError, LatestValue, PoseSample
 from adapters.hololens.config import HoloLensConfig, TransformConfig
 from adapters.hololens.frames import head_in_headset_world, tracked_frame_in_world
 from adapters.registry import AdapterContext
+from adapters.zenoh_input import daemon_session, payload_callback, undeclare_quietly
 from daemon.geometry.rotations import RigidPose
 from protocol.headset import MAX_PAYLOAD_BYTES, HeadsetCodecError, decode_headset_pose
 from protocol.keys import Keys
@@ -84,33 +84,27 @@ class HoloLensBodySource:
         """
         if self._pose_subscriber is not None:
             return
-        try:
-            import zenoh
-        except ImportError as error:
-            raise AdapterUnavailable(
-                ADAPTER, "needs the Zenoh Python bindings: pip install 'eclipse-zenoh>=1.0,<2'"
-            ) from error
-        session = self._context.zenoh_session() if self._context.zenoh_session is not None else None
-        if session is None:
-            raise AdapterInitError(ADAPTER, "the headset pose arrives over Zenoh: set zenoh.enabled: true")
-        self._put_kind = zenoh.SampleKind.PUT
+        session, self._put_kind = daemon_session(self._context, ADAPTER, "the headset pose")
+        on_pose = payload_callback(
+            self._context.now_s,
+            self._put_kind,
+            MAX_PAYLOAD_BYTES,
+            self.handle_payload,
+            self._samples.count_dropped,
+        )
         try:
             # history=True: a headset that connected before the daemon still counts as connected.
             self._alive_subscriber = session.liveliness().declare_subscriber(
                 self._keys.headset_alive, self._on_alive, history=True
             )
-            self._pose_subscriber = session.declare_subscriber(self._keys.headset_pose, self._on_pose)
+            self._pose_subscriber = session.declare_subscriber(self._keys.headset_pose, on_pose)
         except Exception as error:  # zenoh.ZError and anything the binding raises
             self.close()
             raise AdapterInitError(ADAPTER, f"cannot subscribe to the headset: {error}") from error
 
     def close(self) -> None:
         """Undeclare the subscribers (the session is the daemon's: it stays open). Idempotent."""
-        for subscriber in (self._pose_subscriber, self._alive_subscriber):
-            if subscriber is not None:
-                # The session may already be closed: then there is nothing left to release.
-                with contextlib.suppress(Exception):
-                    subscriber.undeclare()
+        undeclare_quietly(self._pose_subscriber, self._alive_subscriber)
         self._pose_subscriber = None
         self._alive_subscriber = None
 
@@ -216,20 +210,6 @@ class HoloLensBodySource:
             )
         )
         return True
-
-    def _on_pose(self, sample: Any) -> None:
-        # Runs on a Zenoh thread: stamp first, and let nothing escape.
-        try:
-            receive_time_s = self._context.now_s()
-            if sample.kind != self._put_kind:
-                return  # a DELETE on the pose key carries no pose
-            zbytes = sample.payload
-            if len(zbytes) > MAX_PAYLOAD_BYTES:  # reject before copying it out of Zenoh
-                self._samples.count_dropped()
-                return
-            self.handle_payload(zbytes.to_bytes(), receive_time_s)
-        except Exception:
-            self._samples.count_dropped()
 
     def _on_alive(self, sample: Any) -> None:
         # Runs on a Zenoh thread. One app per key is the supported case; a set keeps repeated
