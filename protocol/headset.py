@@ -25,18 +25,17 @@ This module imports only pydantic (and the standard library), so AR tooling can 
 
 from __future__ import annotations
 
-import math
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from protocol.codec import (
+    QUAT_NORM_TOLERANCE,
+    check_pose_geometry,
+    decode_bounded,
+)
 
 SCHEMA_VERSION: Literal[1] = 1
-MAX_PAYLOAD_BYTES = 64 * 1024
-"""Larger payloads are rejected before parsing: a head pose is about 200 bytes."""
-QUAT_NORM_TOLERANCE = 0.01
-"""A quaternion whose norm is further than this from 1 is rejected, not normalised: it is corrupt."""
-POSITION_LIMIT_M = 1000.0
-"""Largest accepted coordinate [m]: a room-scale headset never reports more; beyond is garbage."""
 
 HeadsetFrame = Literal["unity_left_handed", "right_handed_z_up"]
 TrackingState = Literal["tracked", "limited", "lost"]
@@ -84,11 +83,7 @@ class HeadsetPoseMessage(BaseModel):
 
     @model_validator(mode="after")
     def _geometry_is_sane(self) -> HeadsetPoseMessage:
-        if any(abs(value) > POSITION_LIMIT_M for value in self.position):
-            raise ValueError(f"position {list(self.position)} is beyond {POSITION_LIMIT_M} m")
-        norm = math.sqrt(sum(value * value for value in self.quat_xyzw))
-        if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
-            raise ValueError(f"quat_xyzw norm {norm:.4f} is not within {QUAT_NORM_TOLERANCE} of 1")
+        check_pose_geometry("position", self.position, self.quat_xyzw)
         return self
 
 
@@ -111,16 +106,7 @@ def decode_headset_pose(payload: bytes | bytearray | memoryview | str) -> Headse
         HeadsetCodecError: on any oversized, non-UTF-8, malformed or invalid payload (the only
             exception this function raises).
     """
-    size = len(payload.encode()) if isinstance(payload, str) else len(payload)
-    if size > MAX_PAYLOAD_BYTES:
-        raise HeadsetCodecError(f"payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}")
-    try:
-        data = payload if isinstance(payload, str) else bytes(payload)
-        return HeadsetPoseMessage.model_validate_json(data)
-    except ValidationError as error:
-        raise HeadsetCodecError(f"invalid head pose: {error.errors(include_url=False)}") from error
-    except (ValueError, TypeError, RecursionError) as error:  # defensive: the codec has one error type
-        raise HeadsetCodecError(f"undecodable head pose: {error}") from error
+    return decode_bounded(HeadsetPoseMessage, payload, HeadsetCodecError, "head pose")
 
 
 def headset_pose_schema() -> dict[str, Any]:

@@ -23,18 +23,17 @@ This module imports only pydantic (and the standard library), so a third-party b
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from protocol.codec import (
+    QUAT_NORM_TOLERANCE,
+    check_pose_geometry,
+    decode_bounded,
+)
 
 SCHEMA_VERSION: Literal[1] = 1
-MAX_PAYLOAD_BYTES = 64 * 1024
-"""Larger payloads are rejected before parsing: a sample is about 200 bytes."""
-QUAT_NORM_TOLERANCE = 0.01
-"""A quaternion whose norm is further than this from 1 is rejected, not normalised: it is corrupt."""
-POSITION_LIMIT_M = 1000.0
-"""Largest accepted coordinate [m]: no tracked body in a lab is further from W's origin."""
 DEFLECTION_LIMIT = 1.5
 """Largest accepted deflection per axis: nominally -1..1, a little headroom for devices that
 overshoot (the daemon clips to -1..1); beyond is garbage."""
@@ -83,13 +82,7 @@ class BodySampleMessage(_Message):
 
     @model_validator(mode="after")
     def _geometry_is_sane(self) -> BodySampleMessage:
-        if any(abs(value) > POSITION_LIMIT_M for value in self.position_in_world):
-            raise ValueError(
-                f"position_in_world {list(self.position_in_world)} is beyond {POSITION_LIMIT_M} m"
-            )
-        norm = math.sqrt(sum(value * value for value in self.quat_xyzw))
-        if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
-            raise ValueError(f"quat_xyzw norm {norm:.4f} is not within {QUAT_NORM_TOLERANCE} of 1")
+        check_pose_geometry("position_in_world", self.position_in_world, self.quat_xyzw)
         return self
 
 
@@ -125,16 +118,7 @@ def encode_sample(message: SampleMessage) -> bytes:
 
 
 def _decode(model: type[M], payload: bytes | bytearray | memoryview | str) -> M:
-    size = len(payload.encode()) if isinstance(payload, str) else len(payload)
-    if size > MAX_PAYLOAD_BYTES:
-        raise SampleCodecError(f"payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}")
-    try:
-        data = payload if isinstance(payload, str) else bytes(payload)
-        return model.model_validate_json(data)
-    except ValidationError as error:
-        raise SampleCodecError(f"invalid {model.__name__}: {error.errors(include_url=False)}") from error
-    except (ValueError, TypeError, RecursionError) as error:  # defensive: the codec has one error type
-        raise SampleCodecError(f"undecodable {model.__name__}: {error}") from error
+    return decode_bounded(model, payload, SampleCodecError, model.__name__)
 
 
 def decode_body_sample(payload: bytes | bytearray | memoryview | str) -> BodySampleMessage:

@@ -48,9 +48,9 @@ from adapters.natnet.packets import MessageId
 from adapters.registry import AdapterContext
 from daemon.config.models import Config, ZenohConfig
 from daemon.output.zenoh_session import open_session
+from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.keys import Keys
 from protocol.samples import (
-    MAX_PAYLOAD_BYTES,
     BodySampleMessage,
     JoystickSampleMessage,
     SampleCodecError,

@@ -25,8 +25,8 @@ from adapters.hololens.subscriber import HoloLensBodySource, create
 from adapters.registry import AdapterContext
 from daemon.clock import SimulatedClock
 from daemon.geometry.rotations import quat_to_matrix
+from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.headset import (
-    MAX_PAYLOAD_BYTES,
     HeadsetCodecError,
     HeadsetPoseMessage,
     decode_headset_pose,

@@ -28,8 +28,9 @@ from adapters.base import AdapterInitError, JoystickSample, LatestValue, PoseSam
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
 from adapters.registry import AdapterContext
 from adapters.zenoh_input import daemon_session, payload_callback, undeclare_quietly
+from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.keys import Keys
-from protocol.samples import MAX_PAYLOAD_BYTES, SampleCodecError, decode_body_sample, decode_joystick_sample
+from protocol.samples import SampleCodecError, decode_body_sample, decode_joystick_sample
 
 ADAPTER = "zenoh"
 

@@ -31,7 +31,8 @@ from adapters.hololens.frames import head_in_headset_world, tracked_frame_in_wor
 from adapters.registry import AdapterContext
 from adapters.zenoh_input import daemon_session, payload_callback, undeclare_quietly
 from daemon.geometry.rotations import RigidPose
-from protocol.headset import MAX_PAYLOAD_BYTES, HeadsetCodecError, decode_headset_pose
+from protocol.codec import MAX_PAYLOAD_BYTES
+from protocol.headset import HeadsetCodecError, decode_headset_pose
 from protocol.keys import Keys
 
 ADAPTER = "hololens"
