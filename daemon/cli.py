@@ -19,6 +19,7 @@ import threading
 from collections.abc import Coroutine
 from typing import Any
 
+import numpy as np
 import yaml
 
 from adapters.base import AdapterError
@@ -161,11 +162,8 @@ def _run(config: Config, args: argparse.Namespace) -> int:
 
 def _status_line(daemon: Any, elapsed_s: float) -> str:
     state = daemon.pipeline.last_state
-    now_s = elapsed_s
     if state is None:
-        return f"[{now_s:8.1f} s] starting"
-    import numpy as np
-
+        return f"[{elapsed_s:8.1f} s] starting"
     target = "no target"
     if state.target is not None:
         distance = np.linalg.norm(
@@ -175,7 +173,7 @@ def _status_line(daemon: Any, elapsed_s: float) -> str:
         target = f"target {state.target.index + 1}/{total} at {100 * distance:5.1f} cm"
     reasons = f" ({', '.join(state.reasons)})" if state.reasons else ""
     return (
-        f"[{now_s:8.1f} s] {state.mode:<8} {state.status:<8} {target}  "
+        f"[{elapsed_s:8.1f} s] {state.mode:<8} {state.status:<8} {target}  "
         f"ticks {daemon.stats.ticks} missed {daemon.stats.missed_ticks}{reasons}"
     )
 

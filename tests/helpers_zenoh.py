@@ -6,11 +6,13 @@ mode, multicast and gossip scouting off, and only the explicit ``tcp/127.0.0.1:<
 
 from __future__ import annotations
 
-import json
 import socket
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
+
+from daemon.config.models import ZenohConfig
+from daemon.output.zenoh_session import zenoh_config
 
 LOOPBACK = "127.0.0.1"
 POLL_TIMEOUT_S = 5.0
@@ -38,19 +40,11 @@ def hermetic_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> 
     Returns:
         The ``zenoh.Config``.
     """
-    import zenoh
-
     for endpoint in (*listen, *connect):
         if not endpoint.startswith(f"tcp/{LOOPBACK}:"):
             raise ValueError(f"{endpoint!r}: test sessions use tcp/{LOOPBACK}:<port> only")
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps("peer"))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    # An empty listen list would fall back to zenoh's default (every interface): say it explicitly.
-    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    return config
+    # The daemon's own builder (peer, no multicast, no gossip, explicit endpoints even when empty).
+    return zenoh_config(ZenohConfig(mode="peer", listen=tuple(listen), connect=tuple(connect)))
 
 
 def wait_until(condition: Callable[[], bool], what: str, timeout_s: float = POLL_TIMEOUT_S) -> None:

@@ -12,13 +12,14 @@ tcp/127.0.0.1:7447`` publishes a head slowly turning left and right at 60 Hz.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from collections.abc import Sequence
 from typing import Any
 
 from adapters.hololens.frames import position_right_handed_to_unity, quat_right_handed_to_unity
+from daemon.config.models import ZenohConfig
+from daemon.output.zenoh_session import zenoh_config as daemon_zenoh_config
 from protocol.headset import HeadsetFrame, HeadsetPoseMessage, TrackingState, encode_headset_pose
 from protocol.keys import Keys
 
@@ -37,15 +38,14 @@ def zenoh_config(
         mode: ``peer``, ``client`` or ``router``.
         multicast_scouting: enable multicast scouting (off for hermetic tests).
     """
-    import zenoh
-
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
-    config.insert_json5("scouting/gossip/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    return config
+    # The daemon's own builder, so a fake headset and the daemon cannot disagree on what "hermetic" means.
+    settings = ZenohConfig(
+        mode=mode,  # validated by the model (peer, client or router)
+        listen=tuple(listen),
+        connect=tuple(connect),
+        multicast_scouting=multicast_scouting,
+    )
+    return daemon_zenoh_config(settings)
 
 
 class FakeHeadset:
