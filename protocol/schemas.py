@@ -7,10 +7,16 @@ from __future__ import annotations
 
 from typing import Any
 
+from protocol.commands import CommandReplyMessage, CommandRequestMessage
 from protocol.headset import HeadsetPoseMessage
-from protocol.keys import Keys
+from protocol.keys import COMMANDS, Keys
 from protocol.samples import BodySampleMessage, JoystickSampleMessage
 from protocol.state import StateMessage
+
+
+def _any_command_key(keys: Keys) -> str:
+    """``<prefix>/cmd/*``, derived from a real command key so the layout stays defined in keys.py."""
+    return keys.command(COMMANDS[0]).rsplit("/", 1)[0] + "/*"
 
 
 def message_schemas(prefix: str = "bodylink") -> dict[str, dict[str, Any]]:
@@ -36,5 +42,16 @@ def message_schemas(prefix: str = "bodylink") -> dict[str, dict[str, Any]]:
             "key": keys.bridged_input("joystick", "*"),
             "direction": "bridge -> daemon",
             "schema": JoystickSampleMessage.model_json_schema(),
+        },
+        "command_request": {
+            "key": _any_command_key(keys),
+            "direction": f"operator -> daemon, query payload (empty: no argument); * is one of "
+            f"{', '.join(COMMANDS)}",
+            "schema": CommandRequestMessage.model_json_schema(),
+        },
+        "command_reply": {
+            "key": _any_command_key(keys),
+            "direction": "daemon -> operator, one reply per command query",
+            "schema": CommandReplyMessage.model_json_schema(),
         },
     }
