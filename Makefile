@@ -2,8 +2,10 @@
 #   make run   create .venv if needed, install, start the daemon on the loopback backend (real time)
 #   make test  the same set-up, then lint, type-check and the whole test suite
 #
-# System packages: none for the loopback backend and the test suite (the SpaceMouse tests feed report
-# bytes through pyspacemouse's parser and need no HID library). Real hardware needs:
+# System packages: none for the loopback backend. The test suite uses systemd-analyze (Debian: systemd)
+# to verify scripts/bodylink.service and skips that one test, saying so, where it is absent; .ci/run
+# installs it. The SpaceMouse tests feed report bytes through pyspacemouse's parser and need no HID
+# library. Real hardware needs:
 #   libhidapi-hidraw0   (Debian/Ubuntu: apt-get install libhidapi-hidraw0) for a SpaceMouse
 #   kortex_api          Kinova's wheel, not on the public index (README, "Lab set-up") for a Gen3
 
@@ -34,6 +36,7 @@ test: $(STAMP) lint
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench_loop.py --json
+	$(BIN)/python scripts/bench_stop.py --json
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

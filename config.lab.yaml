@@ -37,11 +37,44 @@ inputs:
 task:
   enabled: true
 
+safety:
+  # A keep-out box around the participant's trunk and knees, in W [m] (from frame registration: measure
+  # it with the participant seated, then add a margin). The effector and the desired point never enter it.
+  keep_out_boxes_in_world:
+    - min_m: [0.85, -0.35, 0.0]
+      max_m: [1.90, 0.85, 1.60]
+  buttons:
+    arm: 0                            # the SpaceMouse's left button arms ...
+    stop: 1                           # ... the right one stops (latched: arm again to go on)
+
+record:
+  path: /var/lib/bodylink/session-{start}.mcap   # one file per start: a restart never overwrites one
+  flush_interval_s: 0.5
+
 zenoh:
   prefix: bodylink
   mode: peer
-  # Loopback only by default. To let the headset (or its bridge) reach the daemon, listen on the
-  # lab network's interface as well, e.g. "tcp/192.168.1.30:7447", and protect it (issue 4:
-  # Zenoh authentication and access control).
-  listen: ["tcp/127.0.0.1:7447"]
-  connect: []
+  # Loopback plus this PC's address on the headset's network. Listening beyond loopback is refused
+  # unless security authenticates peers and enables access control (README: "Who may command the robot").
+  listen: ["tcp/127.0.0.1:7447", "tcp/192.168.1.30:7447"]
+  connect: []                         # with access control, peers connect to us, never the reverse
+  security:
+    # The daemon's own identity; `bodylink arm` and bridges reading this file log in with it, so it
+    # must be a line of the dictionary and (to arm) be listed in may_command.
+    user: bodylink
+    password_file: /etc/bodylink/zenoh.password      # one line, chmod 600
+    # Who may connect at all: one "user:password" a line, no comments, chmod 600.
+    dictionary_file: /etc/bodylink/zenoh-users.txt
+    access_control:
+      enabled: true                        # default deny: only what is listed is let in
+      may_command: [bodylink, operator]    # query bodylink/cmd/**: arm, disarm, stop, reattach, mode
+      may_stop: [headset]                  # query bodylink/cmd/stop and bodylink/cmd/disarm only
+      may_publish_pose: [headset]          # put bodylink/headset/pose (and its liveliness token)
+      may_publish_inputs: [motive-bridge]  # put bodylink/input/<slot>/<name>
+      may_observe: null                    # subscribe to bodylink/** (the state); null: every user
+    # Optional TLS: listen on tls/192.168.1.30:7447 instead; every client needs root_ca_certificate.
+    # tls:
+    #   root_ca_certificate: /etc/bodylink/tls/ca.pem
+    #   certificate: /etc/bodylink/tls/daemon.pem    # subjectAltName = the address clients dial
+    #   private_key: /etc/bodylink/tls/daemon.key    # chmod 600
+    #   mutual: false                                # true: clients need a CA-signed certificate too

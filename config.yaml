@@ -33,8 +33,14 @@ inputs:
     gain_m_s: 0.2         # speed of the desired point at full deflection [m/s]
     deadband: 0.08        # fraction of full scale read as zero
     axes_in_world: ["+x", "+y", "+z"]   # world axis of device x, y, z
-  body_timeout_s: 0.1     # an older body sample is not used: the link holds [s]
-  joystick_timeout_s: 0.1 # an older non-zero joystick value counts as zero [s]
+  body_age_limits:        # age of the newest body sample, from receipt on the daemon clock [s]
+    decelerate_s: 0.05    #   older: a controlled stop starts (latched: re-arm to go on)
+    zero_s: 0.1           #   older: the command is exactly zero
+    lost_s: 1.0           #   older: the source is lost (re-acquired after safety.reacquire_frames)
+  joystick_age_limits:    # the same for a non-zero joystick value (at rest it may be silent) [s]
+    decelerate_s: 0.05
+    zero_s: 0.1
+    lost_s: 1.0
 
 simulated_operator:
   seed: 1
@@ -48,6 +54,7 @@ simulated_operator:
   joystick_full_deflection_error_m: 0.05
   sway_rad: 0.003
   sway_m: 0.002
+  arm_after_s: 0.3        # the participant asks to arm after this long (null: never) [s]
 
 task:
   enabled: true
@@ -64,3 +71,45 @@ zenoh:
   connect: []
   multicast_scouting: false
   state_rate_hz: null     # null: publish bodylink/state every tick
+  security:               # off: loopback only. To open the daemon to the headset's network, see
+    user: null            # config.lab.yaml and the README ("Who may command the robot").
+    password_file: null
+    dictionary_file: null
+    access_control:
+      enabled: false
+      may_command: []
+      may_stop: []
+      may_publish_pose: []
+      may_publish_inputs: []
+      may_observe: null
+    tls: null
+    allow_unauthenticated_network: false
+
+safety:                   # the safety layer (README: "Safety"); every value is checked at start
+  joint_acceleration_limit_rad_s2: 1.0  # largest change of a joint speed command while armed
+  stop_deceleration_rad_s2: 2.0         # deceleration of a controlled stop
+  cartesian_speed_hard_cap_m_s: 0.25    # control.cartesian_speed_limit_m_s may never exceed it
+  singularity_scale_from: 17.0          # Jacobian condition number where speed scaling starts
+  singularity_halt_at: 30.0             # ... and where motion toward the singularity halts
+  singularity_leaving_multiplier: 2.0   # both are this much wider when moving away
+  workspace_box_in_world:               # effector and desired point stay inside [m]
+    min_m: [-0.9, -0.9, 0.05]
+    max_m: [0.9, 0.9, 1.2]
+  keep_out_boxes_in_world: []           # boxes never entered, e.g. around the user [m]
+  robot_feedback_timeout_s: 0.05        # older joint feedback: stop, fault
+  watchdog_timeout_s: 0.1               # no loop tick for this long: a thread stops the arm
+  stop_call_timeout_s: 0.5              # longest wait for a best-effort robot stop
+  quat_norm_tolerance: 0.01             # reject a quaternion with |norm - 1| above this
+  jump_position_m: 0.05                 # reject a body frame this far from the last good one
+  jump_angle_deg: 30.0                  # ... or turned this far
+  reacquire_frames: 10                  # consistent frames before a lost body source is used
+  joystick_limit: 1.5                   # a deflection beyond this is dropped [full scale]
+  buttons:                              # joystick buttons (0 first) acting as commands; null: none
+    arm: null
+    disarm: null
+    stop: null
+    reattach: null
+
+record:
+  path: null              # MCAP file of every state and event; "{start}" in it becomes the start time
+  flush_interval_s: 0.5   # a crash loses at most this much of the end of the recording [s]

@@ -30,6 +30,8 @@ class AdapterContext:
         config: the whole daemon configuration (``daemon.config.Config``), read-only.
         observe_state: registers a callback that receives every state message the daemon publishes,
             as a headset would see it (the simulated operator watches the display through this).
+        submit_command: submits an operator command (``arm``, ``stop``, ...) to the daemon's command
+            queue, as a person at the set-up would (the simulated participant arms through this).
     """
 
     now_s: Callable[[], float]
@@ -38,6 +40,7 @@ class AdapterContext:
     robot: RobotDescription | None = None
     config: Any = None
     observe_state: Callable[[Callable[[Any], None]], None] | None = None
+    submit_command: Callable[..., Any] | None = None
     _shared: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def shared(self, key: str, make: Callable[[], S]) -> S:

@@ -5,14 +5,24 @@
     bodylink check-config [--config PATH]
     bodylink bridge {body,joystick} [--config PATH] [--name NAME] [--rate-hz HZ]
     bodylink schema [--config PATH] [--out DIR]
+    bodylink record-info PATH
+    bodylink arm | disarm | stop | reattach | status [--config PATH] [--timeout S]
+    bodylink mode {joystick,body,dual} [--config PATH] [--timeout S]
 
-Exit status: 0 on success, 2 for a bad config or bad arguments, 1 when the daemon cannot start or fails.
+``run`` starts disarmed; the operator arms it (``bodylink arm``, a configured joystick button, or
+the simulated participant of the loopback backend). SIGTERM or SIGINT gives a controlled stop, then
+a clean exit with status 0; a second signal stops the robot at once.
+
+Exit status: 0 on success, 2 for a bad config or bad arguments, 1 when the daemon cannot start or fails
+(for the operator commands: 1 when the daemon refused or did not answer).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
+import os
 import signal
 import sys
 import threading
@@ -63,7 +73,32 @@ def _parser() -> argparse.ArgumentParser:
     schema = commands.add_parser("schema", help="print the JSON schema of every Zenoh message")
     schema.add_argument("--config", help="YAML config (its zenoh.prefix names the keys)")
     schema.add_argument("--out", help="write one <name>.schema.json file per message into this folder")
+    info = commands.add_parser("record-info", help="summarise a recording: messages, time span, damage")
+    info.add_argument("path", help="the .mcap file")
+    from daemon.commands.cli_commands import add_parsers
+
+    add_parsers(commands)
     return parser
+
+
+def _setup_logging() -> None:
+    """Log to stderr (journald under systemd, which stamps lines itself); on a fatal signal (systemd's
+    watchdog sends SIGABRT) every thread's stack goes there too."""
+    import contextlib
+    import faulthandler
+    import io
+
+    # stderr may not be a real file (captured in tests): then there is no fault handler.
+    with contextlib.suppress(io.UnsupportedOperation, ValueError):
+        faulthandler.enable()
+    under_journald = "JOURNAL_STREAM" in os.environ
+    logging.basicConfig(
+        level=logging.INFO,
+        stream=sys.stderr,
+        format="%(levelname)s %(name)s: %(message)s"
+        if under_journald
+        else "%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
 
 
 def _bridge(config: Config, args: argparse.Namespace) -> int:
@@ -106,7 +141,20 @@ def _check_config(config: Config) -> int:
     return 0
 
 
+_KEEP_TEARDOWN_HANDLERS = [False]
+
+
 def _run(config: Config, args: argparse.Namespace) -> int:
+    previous = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _run_daemon(config, args)
+    finally:
+        if not _KEEP_TEARDOWN_HANDLERS[0]:  # called as a function (tests): leave the process as it was
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+
+
+def _run_daemon(config: Config, args: argparse.Namespace) -> int:
     from daemon.runtime import Daemon
 
     if args.duration is not None and args.duration <= 0:
@@ -133,13 +181,25 @@ def _run(config: Config, args: argparse.Namespace) -> int:
             elapsed_s = now_s - started_s
             print(_status_line(daemon, elapsed_s), end="\r" if interactive else "\n", flush=True)
 
+        def on_signal(signum: int, frame: object) -> None:
+            daemon.request_stop(signal.Signals(signum).name)
+
+        # Process-wide handlers, not the event loop's: those go when the loop closes, and a signal
+        # in the teardown after it would then kill the process half-way through closing.
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, on_signal)
+
         async def main() -> None:
-            loop = asyncio.get_running_loop()
-            for signum in (signal.SIGINT, signal.SIGTERM):
-                loop.add_signal_handler(signum, daemon.request_stop)
             await daemon.run(args.duration, until_trial_done=args.clock == "sim", on_tick=status)
 
         _run_async(main())
+        # The arm is stopped. A signal during the teardown (summary, closing the adapters and the
+        # recording, the interpreter's own exit) must not cut it short: from here on it is ignored
+        # (SIG_IGN, which Python keeps through its finalisation; systemd's SIGKILL after
+        # TimeoutStopSec remains the last resort).
+        logging.getLogger("bodylink.daemon").info("loop ended; closing (further signals are ignored)")
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_IGN)
         if interactive:
             print()
         results = (
@@ -181,6 +241,12 @@ def _status_line(daemon: Any, elapsed_s: float) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``bodylink`` console script."""
     args = _parser().parse_args(argv)
+    if args.command == "record-info":
+        from daemon.record import describe, read_recording
+
+        recording = read_recording(args.path, decode=False)
+        print(describe(args.path, recording))
+        return 0 if recording.complete else EXIT_FAILURE
     try:
         config = load_config(args.config)
         if getattr(args, "mode", None):
@@ -196,6 +262,11 @@ def main(argv: list[str] | None = None) -> int:
         return _bridge(config, args)
     if args.command == "schema":
         return _schema(config, args.out)
+    if args.command != "run":
+        from daemon.commands.cli_commands import run as run_command
+
+        return run_command(config, args)
+    _setup_logging()
     try:
         return _run(config, args)
     except (AdapterError, ZenohError, StartupError, ValueError) as error:
@@ -203,5 +274,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAILURE
 
 
-if __name__ == "__main__":
+def entry() -> None:
+    """The ``bodylink`` console script: like :func:`main`, but a signal that arrives after the
+    daemon has stopped, while the process exits, stays ignored (the exit status stays 0)."""
+    _KEEP_TEARDOWN_HANDLERS[0] = True
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()

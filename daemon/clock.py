@@ -13,7 +13,13 @@ from typing import Protocol
 
 
 class Clock(Protocol):
-    """Time source of the daemon, in seconds on a monotonic time line."""
+    """Time source of the daemon, in seconds on a monotonic time line.
+
+    ``realtime`` says whether the time line is the machine's own: only then do real-time guards
+    (the loop watchdog thread, systemd's watchdog) have a meaning.
+    """
+
+    realtime: bool
 
     def now(self) -> float:
         """Current time [s]."""
@@ -39,6 +45,7 @@ class MonotonicClock:
         if spin_s < 0.0:
             raise ValueError("spin_s must be >= 0")
         self.spin_s = spin_s
+        self.realtime = True
 
     def now(self) -> float:
         return time.monotonic()
@@ -61,6 +68,7 @@ class SimulatedClock:
 
     def __init__(self, start_s: float = 0.0) -> None:
         self._now_s = start_s
+        self.realtime = False
 
     def now(self) -> float:
         return self._now_s

@@ -1,49 +1,62 @@
-"""One control step, with no timing inside: inputs -> virtual link -> servo -> robot, then the state.
+"""One control step, with no timing inside: inputs -> safety -> virtual link -> servo -> limiter -> robot.
 
 :meth:`ControlPipeline.step` is what the fixed-rate loop calls every tick and what tests and replay
 call directly with their own times. Data flow of a tick:
 
-1. read every input once (``daemon.fusion``: one snapshot, freshness applied);
-2. read the arm's joints and compute the effector pose and Jacobian (``daemon.servo.robot_model``);
-3. advance the virtual link (``daemon.link``: the paper's Eqs. 2-6);
-4. resolved-rate servo to the desired pose, limited (``daemon.servo.resolved_rate``);
-5. send the joint velocities to the robot adapter;
-6. update the trial and hand the state message to every display (Zenoh, the simulated operator).
+1. read every input once, through its guard (``daemon.fusion``, ``daemon.safety.input_guard``);
+2. read the arm's joints (a fault, stale or non-finite feedback is a fault of the daemon) and compute
+   the effector pose and Jacobian (``daemon.servo.robot_model``);
+3. apply faults, operator commands and button presses to the state machine (``daemon.safety``);
+4. while armed: advance the virtual link (``daemon.link``, the paper's Eqs. 2-6), clamp the desired
+   point to the allowed space, and run the resolved-rate servo (``daemon.servo``);
+5. limit the command, always, as the last stage (``daemon.safety.output_limiter``): speed,
+   acceleration, joint limits, singularity, workspace; a controlled stop is its ramp to zero;
+6. send it to the robot adapter; a finished stop ends with explicit zero speeds and ``stop()``;
+7. update the trial and hand the state message to every display (Zenoh, recorder, participant).
 """
 
 from __future__ import annotations
 
+import logging
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
-from adapters.base import RobotAdapter
+from adapters.base import JointFeedback, RobotAdapter
+from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest
 from daemon.config.models import Config
 from daemon.fusion.input_frame import InputFrame, InputReader
-from daemon.geometry.rotations import Mat3
-from daemon.link.virtual_link import ControlMode, LinkOutput, VirtualLink
+from daemon.geometry.rotations import Mat3, RigidPose
+from daemon.link.virtual_link import MODES, ControlMode, LinkOutput, VirtualLink
+from daemon.output.state_message import TickSummary, build_state, vec3
+from daemon.safety.gate import arm_problems, input_cut_reason, input_stop_reason, robot_problem
+from daemon.safety.output_limiter import OutputLimits, limit_command, ramp_down
+from daemon.safety.supervisor import SafetySupervisor, Status
+from daemon.safety.workspace import clamp_point_to_allowed
 from daemon.servo.resolved_rate import ServoLimits, resolved_rate
 from daemon.servo.robot_model import RobotModel
 from daemon.task.trial import TargetResult, Trial
-from protocol.state import PoseMessage, StateMessage, TargetMessage
+from protocol.state import StateMessage, TargetMessage
 
 Display = Callable[[StateMessage], None]
-
-
-def _vec(values: np.ndarray) -> tuple[float, float, float]:
-    return (float(values[0]), float(values[1]), float(values[2]))
+log = logging.getLogger("bodylink.pipeline")
+_BUTTON_COMMANDS = ("arm", "disarm", "stop", "reattach")
 
 
 class ControlPipeline:
-    """The daemon's per-tick computation.
+    """The daemon's per-tick computation, with the safety layer around the control law.
 
     Args:
         config: the validated configuration.
         model: the arm's kinematic model.
         inputs: the input seam (live sources or a recording).
         robot: the robot adapter that receives the joint velocities.
-        make_trial: builds the trial around the effector position at t0 [m], or None for free
-            teleoperation.
+        make_trial: builds the trial around the effector position at the first arm [m], or None
+            for free teleoperation.
+        commands: the queue operator commands arrive on (a new one if None).
+        stop_robot: the best-effort robot stop (bounded in time by the runtime); ``robot.stop``
+            if None.
     """
 
     def __init__(
@@ -53,18 +66,25 @@ class ControlPipeline:
         inputs: InputReader,
         robot: RobotAdapter,
         make_trial: Callable[[np.ndarray], Trial] | None,
+        commands: CommandQueue | None = None,
+        stop_robot: Callable[[], None] | None = None,
     ) -> None:
         self.config = config
         self.model = model
         self.inputs = inputs
         self.robot = robot
+        self.commands = commands if commands is not None else CommandQueue()
+        self._stop_robot = stop_robot if stop_robot is not None else robot.stop
         self._make_trial = make_trial
         self.trial: Trial | None = None
         self.displays: list[Display] = []
         self.on_target_reached: list[Callable[[TargetResult], None]] = []
+        self.on_command: list[Callable[[CommandRequest, CommandReply], None]] = []
+        self.supervisor = SafetySupervisor()
         control = config.control
-        self._limits = ServoLimits(
-            joint_speed_rad_s=np.minimum(model.velocity_limits_rad_s, control.joint_speed_limit_rad_s),
+        self.output_limits = OutputLimits.from_config(config, model)
+        self._servo_limits = ServoLimits(
+            joint_speed_rad_s=self.output_limits.joint_speed_rad_s,
             linear_speed_m_s=control.cartesian_speed_limit_m_s,
             angular_speed_rad_s=control.angular_speed_limit_rad_s,
             lower_limits_rad=model.lower_limits_rad,
@@ -75,22 +95,41 @@ class ControlPipeline:
         self._link: VirtualLink | None = None
         self._desired_rotation_in_world: Mat3 | None = None
         self._last_t_s: float | None = None
-        self._pending_mode: ControlMode | None = None
-        self._pending_reattach = False
+        self._previous_command = np.zeros(model.joint_count)
+        self._feedback: JointFeedback | None = None
+        self._robot_failed = False
+        self._faults: deque[tuple[str, bool]] = deque()
+        self._buttons_before: tuple[bool, ...] = ()
+        # The last finite effector position: what the display shows if the kinematics ever fail.
+        self._effector_position_shown = np.zeros(3)
         self.tick = 0
+        self.display_errors = 0
         self.last_state: StateMessage | None = None
 
     @property
     def mode(self) -> ControlMode:
         return self._mode
 
-    def request_mode(self, mode: ControlMode) -> None:
-        """Switch mode at the next tick (the link re-anchors, the desired point does not jump)."""
-        self._pending_mode = mode
+    @property
+    def status(self) -> Status:
+        return self.supervisor.status
 
-    def request_reattach(self) -> None:
+    def request_arm(self, origin: str = "local") -> CommandRequest:
+        """Ask to arm at the next tick (the reply says whether the checks passed)."""
+        return self.commands.submit("arm", None, origin)
+
+    def request_mode(self, mode: ControlMode, origin: str = "local") -> CommandRequest:
+        """Switch mode at the next tick (the link re-anchors, the desired point does not jump)."""
+        return self.commands.submit("mode", mode, origin)
+
+    def request_reattach(self, origin: str = "local") -> CommandRequest:
         """Re-shape the link at the next tick (a new t0), without moving the desired point."""
-        self._pending_reattach = True
+        return self.commands.submit("reattach", None, origin)
+
+    def report_fault(self, reason: str, immediate: bool) -> None:
+        """Register a fault found outside the step (a dying background task, the watchdog). Safe
+        from any thread: it is applied at the start of the next tick."""
+        self._faults.append((reason, immediate))
 
     def step(self, now_s: float) -> StateMessage:
         """Run one control tick at daemon time ``now_s`` [s] and return the state message."""
@@ -101,63 +140,264 @@ class ControlPipeline:
         )
         self._last_t_s = now_s
         frame = self.inputs.read(now_s)
-        feedback = self.robot.read_feedback(now_s)
-        effector_pose, jacobian = self.model.effector_pose_and_jacobian(feedback.positions_rad)
+        robot_issue = self._read_feedback(now_s)
+        assert self._feedback is not None  # _read_feedback keeps the last good reading
+        joint_positions = self._feedback.positions_rad
+        effector_pose, jacobian = self.model.effector_pose_and_jacobian(joint_positions)
+        if np.all(np.isfinite(effector_pose.position)):
+            self._effector_position_shown = effector_pose.position.copy()
+        status_before = self.supervisor.status
 
-        if self._link is None or self._desired_rotation_in_world is None:
-            # t0: the desired pose starts at the effector, orientation held from here on (Eq. 2).
-            self._link = VirtualLink(self._mode, effector_pose.position)
-            self._desired_rotation_in_world = effector_pose.rotation.copy()
-            if self._make_trial is not None:
-                self.trial = self._make_trial(effector_pose.position.copy())
-        link = self._link
-        if self._pending_mode is not None:
-            self._mode = self._pending_mode
-            link.set_mode(self._pending_mode)
-            self._pending_mode = None
-        if self._pending_reattach:
-            link.reattach()
-            self._pending_reattach = False
+        self._apply_faults(now_s, robot_issue)
+        self._apply_commands(now_s, frame, robot_issue, effector_pose)
+        if self.supervisor.status == "armed":
+            stop_reason = input_stop_reason(self._mode, frame)
+            if stop_reason is not None:
+                self.supervisor.stop(stop_reason, now_s)
 
+        reasons = list(frame.reasons)
+        raw = np.zeros(self.model.joint_count)
+        if self.supervisor.status == "armed":
+            link_output, raw = self._control(frame, effector_pose, jacobian, dt_s, reasons)
+        else:
+            link_output = self._held_link_output(self._effector_position_shown, self.supervisor.status)
+
+        status = self.supervisor.status
+        limited = limit_command(
+            raw,
+            self._previous_command,
+            dt_s,
+            joint_positions,
+            jacobian,
+            effector_pose.position,
+            status != "armed",
+            self.output_limits,
+            self._jacobian_at,
+        )
+        command = limited.joint_velocities_rad_s
+        reasons.extend(limited.reasons)
+        if limited.non_finite:
+            self.supervisor.fault("command_non_finite", now_s, immediate=False)
+            if "state_non_finite" in limited.reasons:
+                # The limiter cannot judge a command without a finite Jacobian and pose: ramp the
+                # previous (checked) command down in joint space instead of cutting it.
+                command = ramp_down(self._previous_command, dt_s, self.output_limits)
+        if status in ("disarmed", "fault"):
+            command = np.zeros(self.model.joint_count)
+        elif status == "stopping":
+            inputs = self.config.inputs
+            cut = input_cut_reason(self._mode, frame, inputs.body_age_limits, inputs.joystick_age_limits)
+            if cut is not None:
+                command = np.zeros(self.model.joint_count)
+                reasons.append("stop_cut")
+        if not self._send(command, now_s):
+            command = np.zeros(self.model.joint_count)  # nothing reached the robot this tick
+        if self.supervisor.status == "stopping" and not np.any(command):
+            self.supervisor.stop_complete(now_s)
+        if status_before in ("armed", "stopping") and self.supervisor.status in ("disarmed", "fault"):
+            self._after_stop()
+            link_output = self._held_link_output(self._effector_position_shown, self.supervisor.status)
+
+        target = self._update_trial(now_s, effector_pose.position)
+        stop_reason = self.supervisor.stop_reason
+        if self.supervisor.status != "armed" and stop_reason is not None:
+            reasons.append(f"{'fault' if self.supervisor.status == 'fault' else 'latched'}:{stop_reason}")
+        summary = TickSummary(self.supervisor.status, tuple(reasons), stop_reason, limited.condition_number)
+        state = build_state(
+            now_s, self.tick, self._mode, summary, frame, link_output, self._effector_position_shown,
+            joint_positions, command, target,
+        )  # fmt: skip
+        self.tick += 1
+        self.last_state = state
+        for display in self.displays:
+            try:
+                display(state)
+            except Exception as error:  # never an exception inside the loop
+                # The headset may rely on what it no longer gets: a fault and a controlled stop.
+                self.display_errors += 1
+                if self.display_errors == 1:
+                    log.exception("a display failed; stopping")
+                self.report_fault(f"display_failed:{type(error).__name__}", immediate=False)
+        return state
+
+    # Robot ----------------------------------------------------------------------------------
+    def _read_feedback(self, now_s: float) -> str | None:
+        try:
+            feedback = self.robot.read_feedback(now_s)
+        except Exception as error:  # any adapter failure is a fault, never an exception in the loop
+            self._robot_failed = True
+            self._ensure_feedback()
+            return f"robot_error:{error}"
+        issue = robot_problem(feedback, now_s, self.config.safety.robot_feedback_timeout_s)
+        if issue != "robot_feedback_non_finite":
+            self._feedback = feedback
+        self._ensure_feedback()
+        return issue
+
+    def _ensure_feedback(self) -> None:
+        if self._feedback is None:
+            # No good reading yet: the model's start pose stands in for the display only; the
+            # fault that comes with this never lets the arm move.
+            start = self.model.start_joint_positions_rad
+            self._feedback = JointFeedback(start.copy(), np.zeros_like(start), float("-inf"))
+
+    def _send(self, command: np.ndarray, now_s: float) -> bool:
+        """Send ``command``; False when nothing reached the robot (a failed adapter is not used)."""
+        self._previous_command = command.copy()
+        if self._robot_failed:
+            return False
+        try:
+            self.robot.send_joint_velocities(command, now_s)
+        except Exception as error:
+            self._robot_failed = True
+            self._previous_command = np.zeros(self.model.joint_count)
+            self.supervisor.fault(f"robot_error:{error}", now_s, immediate=True)
+            return False
+        return True
+
+    def _after_stop(self) -> None:
+        """Every stop ends the same way: explicit zero (sent this tick), then the robot's stop."""
+        self._stop_robot()
+        self._previous_command = np.zeros(self.model.joint_count)
+        self.inputs.require_joystick_rest()
+        reason = self.supervisor.stop_reason or ""
+        if reason.startswith("body_"):
+            self.inputs.forget_body()
+
+    def _jacobian_at(self, joint_positions_rad: np.ndarray) -> np.ndarray:
+        return self.model.effector_pose_and_jacobian(joint_positions_rad)[1]
+
+    # Safety state -----------------------------------------------------------------------------
+    def _apply_faults(self, now_s: float, robot_issue: str | None) -> None:
+        while self._faults:
+            reason, immediate = self._faults.popleft()
+            self.supervisor.fault(reason, now_s, immediate)
+        if robot_issue is not None:
+            self.supervisor.fault(robot_issue, now_s, immediate=True)
+
+    def _apply_commands(
+        self, now_s: float, frame: InputFrame, robot_issue: str | None, effector_pose: RigidPose
+    ) -> None:
+        requests = self.commands.drain()
+        pressed = frame.buttons
+        buttons = self.config.safety.buttons
+        for name in _BUTTON_COMMANDS:
+            index = getattr(buttons, name)
+            if index is None or index >= len(pressed) or not pressed[index]:
+                continue
+            if index < len(self._buttons_before) and self._buttons_before[index]:
+                continue  # held, not a new press
+            requests.append(CommandRequest(name, None, "button"))
+        self._buttons_before = pressed
+        for request in requests:
+            reason = self._execute(request, now_s, frame, robot_issue, effector_pose)
+            reply = CommandReply(reason is None, self.supervisor.status, reason)
+            request.answer(reply)
+            for callback in self.on_command:
+                callback(request, reply)
+
+    def _execute(
+        self,
+        request: CommandRequest,
+        now_s: float,
+        frame: InputFrame,
+        robot_issue: str | None,
+        effector_pose: RigidPose,
+    ) -> str | None:
+        supervisor = self.supervisor
+        if request.name == "arm":
+            was_armed = supervisor.status == "armed"
+            problems = arm_problems(self._mode, frame, robot_issue)
+            pose_finite = np.all(np.isfinite(effector_pose.position)) and np.all(
+                np.isfinite(effector_pose.rotation)
+            )
+            if not pose_finite:
+                problems.append("effector_pose_non_finite")
+            refusal = supervisor.arm(problems, now_s)
+            if refusal is None and not was_armed:
+                self._anchor(effector_pose)
+            return refusal
+        if request.name == "disarm":
+            if supervisor.status == "fault":
+                refusal = supervisor.clear_fault([robot_issue] if robot_issue else [], now_s)
+                if refusal is None:
+                    # The operator cleared it and the robot answered this tick: command it again.
+                    self._robot_failed = False
+                return refusal
+            supervisor.stop("operator_disarm", now_s)
+            return None
+        if request.name == "stop":
+            supervisor.stop(f"operator_stop:{request.origin}", now_s)
+            return None
+        if request.name == "reattach":
+            if self._link is not None:
+                self._link.reattach()
+            return None
+        mode = request.argument
+        if mode not in MODES:
+            return f"bad_mode:{mode}"
+        if supervisor.status == "armed":
+            problems = [p for p in arm_problems(mode, frame, robot_issue) if p != "joystick_not_at_rest"]
+            if problems:
+                return problems[0]
+        self._mode = mode
+        if self._link is not None:
+            self._link.set_mode(mode)
+        return None
+
+    def _anchor(self, effector_pose: RigidPose) -> None:
+        """At an arm: the desired pose starts at the effector, orientation held (Eq. 2); no jump."""
+        self._link = VirtualLink(self._mode, effector_pose.position)
+        self._desired_rotation_in_world = effector_pose.rotation.copy()
+        self._previous_command = np.zeros(self.model.joint_count)
+        if self._make_trial is not None and self.trial is None:
+            self.trial = self._make_trial(effector_pose.position.copy())
+
+    # Control law ------------------------------------------------------------------------------
+    def _control(
+        self,
+        frame: InputFrame,
+        effector_pose: RigidPose,
+        jacobian: np.ndarray,
+        dt_s: float,
+        reasons: list[str],
+    ) -> tuple[LinkOutput, np.ndarray]:
+        link, rotation = self._link, self._desired_rotation_in_world
+        assert link is not None and rotation is not None  # set by _anchor when arming
         link_output = link.step(frame.body_pose_in_world, frame.joystick_velocity_in_world, dt_s)
+        if link_output.holding:
+            reasons.append("link_holding")
+        desired, clamp_reasons = clamp_point_to_allowed(
+            link_output.desired_position_in_world, self.output_limits.workspace, self.output_limits.keep_out
+        )
+        if clamp_reasons:
+            reasons.extend(f"target_{reason}" for reason in clamp_reasons)
+            link.limit_desired(desired, frame.body_pose_in_world)
+            link_output = LinkOutput(
+                desired, link_output.link_in_body, link_output.joystick_velocity_in_world, link_output.holding
+            )
         servo = resolved_rate(
             effector_pose,
             jacobian,
             link_output.desired_position_in_world,
-            self._desired_rotation_in_world,
+            rotation,
             self.config.control.gain_per_s,
             self.config.control.damping,
-            self._limits,
-            feedback.positions_rad,
+            self._servo_limits,
+            self._feedback.positions_rad if self._feedback is not None else None,
         )
-        reasons = list(frame.reasons)
-        command = servo.joint_velocities_rad_s
-        if not np.all(np.isfinite(command)):
-            # Never hand a non-finite value to a robot adapter.
-            command = np.zeros(self.model.joint_count)
-            reasons.append("servo_non_finite")
-        elif servo.scale < 1.0:
+        if servo.scale < 1.0:
             reasons.append("speed_limited")
-        self.robot.send_joint_velocities(command, now_s)
+        return link_output, servo.joint_velocities_rad_s
 
-        target = self._update_trial(now_s, effector_pose.position)
-        status = "holding" if link_output.holding else "tracking"
-        state = self._state_message(
-            now_s,
-            status,
-            tuple(reasons),
-            frame,
-            link_output,
-            effector_pose.position,
-            feedback.positions_rad,
-            command,
-            target,
-        )
-        self.tick += 1
-        self.last_state = state
-        for display in self.displays:
-            display(state)
-        return state
+    def _held_link_output(self, effector_position: np.ndarray, status: Status) -> LinkOutput:
+        """Not armed. While stopping, the desired point shown is where the link was left; once
+        stopped, it is the effector, where the next arm anchors the link (Eq. 2): no jump then."""
+        zero = np.zeros(3)
+        if self._link is None or status != "stopping":
+            link = zero if self._link is None else self._link.link_in_body
+            return LinkOutput(effector_position.copy(), link, zero, holding=True)
+        return LinkOutput(self._link.desired_position_in_world, self._link.link_in_body, zero, holding=True)
 
     def _update_trial(self, now_s: float, effector_position: np.ndarray) -> TargetMessage | None:
         if self.trial is None:
@@ -170,43 +410,5 @@ class ControlPipeline:
         if index is None or position is None:
             return None
         return TargetMessage.model_construct(
-            index=index, position_in_world=_vec(position), radius=self.trial.tolerance_m
-        )
-
-    def _state_message(
-        self,
-        now_s: float,
-        status: str,
-        reasons: tuple[str, ...],
-        frame: InputFrame,
-        link_output: LinkOutput,
-        effector_position: np.ndarray,
-        joint_positions: np.ndarray,
-        command: np.ndarray,
-        target: TargetMessage | None,
-    ) -> StateMessage:
-        body_sample = frame.body_sample
-        body = None
-        if body_sample is not None:
-            q = body_sample.quat_xyzw
-            body = PoseMessage.model_construct(
-                position=_vec(body_sample.position_in_world),
-                quat_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            )
-        # model_construct: every field is built here from checked numbers; validation would only cost time.
-        return StateMessage.model_construct(
-            schema_version=1,
-            t=now_s,
-            seq=self.tick,
-            mode=self._mode,
-            status=status,
-            reasons=reasons,
-            body_pose_in_world=body,
-            link_in_body=_vec(link_output.link_in_body),
-            joystick_velocity_in_world=_vec(link_output.joystick_velocity_in_world),
-            desired_position_in_world=_vec(link_output.desired_position_in_world),
-            effector_position_in_world=_vec(effector_position),
-            joint_positions=tuple(float(v) for v in joint_positions),
-            joint_velocity_command=tuple(float(v) for v in command),
-            target=target,
+            index=index, position_in_world=vec3(position), radius=self.trial.tolerance_m
         )

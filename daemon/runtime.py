@@ -1,13 +1,20 @@
-"""Builds a running daemon from the config: adapters, pipeline, Zenoh output, and the loop.
+"""Builds a running daemon from the config: adapters, pipeline, safety guards, Zenoh, and the loop.
 
 Every resource is opened inside one ``ExitStack`` so that whatever fails, everything opened so far
 is closed again; the robot adapter is told to stop on every exit path (normal end, exception,
-cancellation) before it is closed.
+cancellation, signal) before it is closed, and once right after it is opened, so a restarted
+daemon never inherits a motion. The daemon always starts disarmed.
+
+Around the loop (real-time clock only): an independent watchdog thread that stops the robot
+directly when the loop has not ticked for ``safety.watchdog_timeout_s``, and systemd's watchdog,
+pinged from the loop. Background failures (a device thread dying) become faults.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -16,16 +23,26 @@ import numpy as np
 from adapters import registry
 from adapters.base import AdapterError, RobotDescription
 from daemon.clock import Clock
+from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest
 from daemon.config.models import Config
 from daemon.fusion.input_frame import LiveInputs
 from daemon.loop import LoopStats, run_fixed_rate
 from daemon.output.state_publisher import StatePublisher
+from daemon.output.systemd import SystemdNotifier
 from daemon.output.zenoh_session import ZenohError, open_session
 from daemon.pipeline import ControlPipeline, Display
+from daemon.record import Recorder, RecordingOpenError
+from daemon.safety.background_faults import BackgroundFaults
+from daemon.safety.bounded_call import call_with_timeout
+from daemon.safety.watchdog import LoopWatchdog
 from daemon.servo.robot_model import RobotModel
 from daemon.task.targets import trial_targets
 from daemon.task.trial import Trial
 from protocol.keys import Keys
+
+log = logging.getLogger("bodylink.daemon")
+
+SHUTDOWN_STOP_LIMIT_S = 1.0  # a controlled stop at shutdown that takes longer is cut (then Stop())
 
 
 class StartupError(RuntimeError):
@@ -57,19 +74,27 @@ class Daemon:
     Args:
         config: the validated configuration.
         clock: the time source.
+        notifier: systemd notification (from the environment if None; a no-op outside systemd).
     """
 
-    def __init__(self, config: Config, clock: Clock) -> None:
+    def __init__(self, config: Config, clock: Clock, notifier: SystemdNotifier | None = None) -> None:
         self.config = config
         self.clock = clock
         self.keys = Keys(config.zenoh.prefix)
         self.stats = LoopStats()
+        self.commands = CommandQueue()
+        self.notifier = notifier if notifier is not None else SystemdNotifier.from_environment()
+        self.background = BackgroundFaults()
         self._stack = contextlib.ExitStack()
         self._zenoh: Any = None
         self._observers: list[Display] = []
-        self._stop_requested = False
+        self._shutdown_requests = 0
+        self._shutdown_started_s: float | None = None
+        self._immediate_tick_done = False
         self.model = RobotModel(config.robot.model)
         self.publisher: StatePublisher | None = None
+        self.recorder: Recorder | None = None
+        self._transitions_seen = 0
         try:
             self._build()
         except BaseException:
@@ -91,6 +116,7 @@ class Daemon:
             robot=robot_description(config, self.model),
             config=config,
             observe_state=self._observers.append,
+            submit_command=self.commands.submit,
         )
         # Every slot is tried even when an earlier one failed, so that one start names every missing
         # piece (vendor library, device, server) instead of one per attempt.
@@ -111,38 +137,114 @@ class Daemon:
             self._stack.callback(adapter.close)
             if slot == "robot":
                 # Registered after close, so it runs first: the arm is stopped before it is let go.
-                self._stack.callback(adapter.stop)
+                self._stack.callback(self._stop_robot_bounded)
             opened[slot] = adapter
         if problems:
             raise StartupError(problems)
         body, joystick, robot = opened["body"], opened["joystick"], opened["robot"]
         self.robot = robot
+        # A restart never resumes a motion: whatever the arm was doing before we came up, stop it.
+        self._stop_robot_bounded()
         inputs = LiveInputs(
             body,
             joystick,
             config.inputs.joystick_mapping,
-            config.inputs.body_timeout_s,
-            config.inputs.joystick_timeout_s,
+            config.inputs.body_age_limits,
+            config.inputs.joystick_age_limits,
+            config.safety,
         )
         self.pipeline = ControlPipeline(
-            config, self.model, inputs, robot, self._make_trial if config.task.enabled else None
+            config,
+            self.model,
+            inputs,
+            robot,
+            self._make_trial if config.task.enabled else None,
+            commands=self.commands,
+            stop_robot=self._stop_robot_bounded,
         )
         if config.zenoh.enabled:
             self.publisher = StatePublisher(self._session(), self.keys, config.zenoh.state_rate_hz)
             self._stack.callback(self.publisher.close)
             self.pipeline.displays.append(self.publisher.show)
+            from daemon.commands.zenoh_server import CommandServer
+
+            server = CommandServer(self._session(), self.keys, self.commands)
+            self._stack.callback(server.close)
+        if config.record.path is not None:
+            path = config.record.path.replace("{start}", time.strftime("%Y%m%d-%H%M%S", time.gmtime()))
+            try:
+                self.recorder = Recorder(path, config.record.flush_interval_s, self.clock.now)
+            except RecordingOpenError as error:
+                raise StartupError([f"record: {error}"]) from error
+            self._stack.callback(self.recorder.close)
+            recorder = self.recorder
+            self.pipeline.displays.append(lambda state: recorder.write_state(state, state.t))
+        self.pipeline.on_command.append(self._command_done)
         # Adapters that watch the display (the simulated operator) registered while being created.
         self.pipeline.displays.extend(self._observers)
 
+    def _command_done(self, request: CommandRequest, reply: CommandReply) -> None:
+        verdict = "accepted" if reply.accepted else f"refused: {reply.reason}"
+        detail = f"{request.name}{'' if request.argument is None else ' ' + request.argument}"
+        log.info("command %s from %s: %s (status %s)", detail, request.origin, verdict, reply.status)
+        if self.recorder is not None:
+            event = f"{detail} from {request.origin}: {verdict}"
+            self.recorder.write_event("command", event, self.clock.now())
+
+    def _record_transitions(self) -> None:
+        """Status changes (with the reason of every stop) go to the recording, flushed at once."""
+        supervisor = self.pipeline.supervisor
+        count = min(supervisor.transition_count - self._transitions_seen, len(supervisor.transitions))
+        self._transitions_seen = supervisor.transition_count
+        new = supervisor.transitions[-count:] if count > 0 else []
+        if self.recorder is None:
+            return
+        for transition in new:
+            detail = f"{transition.before} -> {transition.after}: {transition.reason}"
+            self.recorder.write_event("status", detail, transition.t_s, flush_now=transition.after != "armed")
+
+    def _stop_robot_bounded(self) -> None:
+        """Best-effort robot stop that never blocks the caller longer than the configured bound."""
+        outcome = call_with_timeout(self.robot.stop, self.config.safety.stop_call_timeout_s, "robot.stop")
+        if not outcome.finished:
+            log.error("robot.stop() did not return within %.2f s", self.config.safety.stop_call_timeout_s)
+        elif outcome.error is not None:
+            log.error("robot.stop() failed: %s", outcome.error)
+
     def _make_trial(self, center_in_world: np.ndarray) -> Trial:
-        """The paper's trial around the effector's position at t0."""
+        """The paper's trial around the effector's position at the first arm."""
         task = self.config.task
         targets = trial_targets(center_in_world, task.sphere_radius_m, task.sphere_targets)
         return Trial(targets, task.tolerance_m, task.dwell_s)
 
-    def request_stop(self) -> None:
-        """Ask the loop to end after the current tick (signal handlers call this)."""
-        self._stop_requested = True
+    def request_stop(self, origin: str = "request") -> None:
+        """A shutdown request (SIGTERM, SIGINT): the first gives a controlled stop, then the loop
+        ends; a second one stops the robot at once and ends the loop after the current tick."""
+        self._shutdown_requests += 1
+        if self._shutdown_requests == 1:
+            log.warning("shutdown requested (%s): controlled stop", origin)
+            self.notifier.stopping()
+        else:
+            log.warning("second shutdown request (%s): immediate stop", origin)
+            self._stop_robot_bounded()
+
+    def _watchdog_expired(self, stall_s: float) -> None:
+        """Runs on the watchdog thread: the loop is stuck, stop the arm from here, directly."""
+        log.error("control loop stalled for %.3f s: stopping the robot from the watchdog", stall_s)
+        self._stop_robot_bounded()
+        self.pipeline.report_fault("watchdog_expired", immediate=True)
+
+    def _shutdown_done(self, now_s: float) -> bool:
+        if self._shutdown_requests == 0:
+            return False
+        if self._shutdown_requests > 1:
+            # One more tick applies the immediate stop (zero sent, state published and recorded).
+            return self._immediate_tick_done
+        if self._shutdown_started_s is None:
+            self._shutdown_started_s = now_s
+        if self.pipeline.status in ("disarmed", "fault"):
+            return True
+        return now_s - self._shutdown_started_s > SHUTDOWN_STOP_LIMIT_S
 
     async def run(
         self,
@@ -150,26 +252,57 @@ class Daemon:
         until_trial_done: bool = False,
         on_tick: Callable[[float], None] | None = None,
     ) -> LoopStats:
-        """Run the loop until stopped, ``duration_s`` has passed, or (optionally) the trial is done."""
+        """Run the loop until shut down, ``duration_s`` has passed, or (optionally) the trial is done.
+
+        The end of a run is always a stop: a controlled one when the arm is moving, then zero
+        speeds and the robot's stop.
+        """
         start_s = self.clock.now()
+        pipeline = self.pipeline
+        ending_since_s: list[float] = []
 
         def should_stop() -> bool:
-            if self._stop_requested:
+            now_s = self.clock.now()
+            if self._shutdown_done(now_s):
                 return True
-            if duration_s is not None and self.clock.now() - start_s >= duration_s:
-                return True
-            trial = self.pipeline.trial
-            return until_trial_done and trial is not None and trial.done
+            trial = pipeline.trial
+            if not ending_since_s and (
+                (duration_s is not None and now_s - start_s >= duration_s)
+                or (until_trial_done and trial is not None and trial.done)
+            ):
+                ending_since_s.append(now_s)
+            if not ending_since_s:
+                return False
+            stopped = pipeline.status in ("disarmed", "fault")
+            return stopped or now_s - ending_since_s[0] > SHUTDOWN_STOP_LIMIT_S
 
         def step(now_s: float) -> None:
-            self.pipeline.step(now_s)
+            for fault in self.background.take():
+                pipeline.report_fault(f"background_task_died:{fault.name}", immediate=False)
+            if (self._shutdown_requests or ending_since_s) and pipeline.status == "armed":
+                pipeline.supervisor.stop("shutdown" if self._shutdown_requests else "run_ended", now_s)
+            if self._shutdown_requests > 1:
+                if pipeline.status in ("armed", "stopping"):
+                    pipeline.report_fault("shutdown_immediate", immediate=True)
+                self._immediate_tick_done = True
+            pipeline.step(now_s)
+            self._record_transitions()
+            watchdog.kick()
+            self.notifier.watchdog(now_s)
             if on_tick is not None:
                 on_tick(now_s)
 
+        watchdog = LoopWatchdog(self.config.safety.watchdog_timeout_s, self._watchdog_expired)
+        self.background.install_thread_hook()
+        if self.clock.realtime:
+            watchdog.start()
+        self.notifier.ready()
         try:
             return await run_fixed_rate(self.clock, self.config.loop.rate_hz, step, should_stop, self.stats)
         finally:
-            self.robot.stop()
+            watchdog.stop()
+            self.background.uninstall()
+            self._stop_robot_bounded()
 
     def close(self) -> None:
         self._stack.close()

@@ -10,14 +10,23 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-SCHEMA_VERSION: Literal[1] = 1
+from protocol.codec import decode_bounded
+
+SCHEMA_VERSION: Literal[2] = 2
+
+Status = Literal["disarmed", "armed", "stopping", "fault"]
 
 Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]
 
 
+class StateCodecError(ValueError):
+    """A payload that is not a valid :class:`StateMessage` (malformed, oversized, non-finite, ...)."""
+
+
 class _Frozen(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: a NaN or Infinity literal from a peer is an invalid message, not a number.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class PoseMessage(_Frozen):
@@ -31,6 +40,24 @@ class TargetMessage(_Frozen):
     radius: float = Field(gt=0.0, description="tolerance sphere radius [m]")
 
 
+class SourceMessage(_Frozen):
+    """The freshness of one input source, as the safety layer judges it this tick."""
+
+    state: str = Field(
+        description="fresh | decelerate | zero | lost | acquiring | missing (body); at_rest | fresh | "
+        "decelerate | zero | lost | unhealthy | missing (joystick)"
+    )
+    age_s: float | None = Field(description="age of the newest usable sample, from receipt [s]; null if none")
+    frame_number: int | None = Field(description="the sender's frame counter of that sample, if it has one")
+    dropped: int = Field(ge=0, description="samples rejected so far (non-finite, bad quaternion, jump, ...)")
+    health: str | None = Field(description="the adapter's own problem report (unplugged, ...), null if none")
+
+
+class SourcesMessage(_Frozen):
+    body: SourceMessage
+    joystick: SourceMessage
+
+
 class StateMessage(_Frozen):
     """One tick of the daemon, as the headset renders it.
 
@@ -39,12 +66,26 @@ class StateMessage(_Frozen):
     ``effector_position_in_world``, and the target sphere.
     """
 
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Literal[2] = SCHEMA_VERSION
     t: float = Field(description="daemon monotonic clock [s]")
     seq: int = Field(ge=0, description="tick counter of the daemon; a gap means ticks not published or lost")
     mode: Literal["joystick", "body", "dual"]
-    status: str = Field(description="what the daemon is doing: tracking, holding, done, ...")
-    reasons: tuple[str, ...] = Field((), description="machine-readable reasons for a non-tracking status")
+    status: Status = Field(
+        description="disarmed (no motion until an explicit arm) | armed | stopping (a controlled stop "
+        "ramps down) | fault (stopped; the operator must clear it)"
+    )
+    reasons: tuple[str, ...] = Field(
+        (),
+        description="machine-readable reasons acting now: a source not usable (body_stale, "
+        "joystick_unplugged, ...), a limit that scales or halts the motion (cartesian_speed_capped, "
+        "singularity_halt, joint_limit:4, workspace:z_min, ...), link_holding",
+    )
+    stop_reason: str | None = Field(
+        description="why the last stop or fault happened (body_stale, operator_stop, robot_fault:...); "
+        "null after an arm"
+    )
+    sources: SourcesMessage = Field(description="freshness of every input source")
+    condition_number: float = Field(description="condition number of the Jacobian this tick")
     body_pose_in_world: PoseMessage | None = Field(description="pose of E_H used this tick, null if none")
     link_in_body: Vector3 = Field(description="x_{E_H -> E*}(t): the virtual link in the body frame [m]")
     joystick_velocity_in_world: Vector3 = Field(description="joystick velocity applied this tick [m/s]")
@@ -60,6 +101,7 @@ def encode_state(message: StateMessage) -> bytes:
     return message.model_dump_json().encode()
 
 
-def decode_state(payload: bytes) -> StateMessage:
-    """Parse and validate a state message; raises ``pydantic.ValidationError`` on anything malformed."""
-    return StateMessage.model_validate_json(payload)
+def decode_state(payload: bytes | bytearray | memoryview | str) -> StateMessage:
+    """Parse and validate a state message (at most 64 KiB); raises :class:`StateCodecError` on
+    anything malformed."""
+    return decode_bounded(StateMessage, payload, StateCodecError, "state")

@@ -184,14 +184,15 @@ def test_duration_ends_a_sim_run_early_and_reports_unreached_targets(runs: dict[
     # Targets are validated in order: the reached ones come first.
     assert [t["index"] for t in reached] == list(range(len(reached)))
     assert all(t["completion_time_s"] is None for t in targets[len(reached) :])
-    assert run.summary["ticks"] == pytest.approx(12.0 * RATE_HZ, abs=1)
+    # 12 s of run, then the controlled stop that ends every run (at most 0.3 s).
+    assert 12.0 * RATE_HZ <= run.summary["ticks"] <= 12.3 * RATE_HZ
     assert run.summary["completion_time_s"]["reached"] == len(reached)
     assert run.summary["completion_time_s"]["total"] == TARGETS
 
     assert len(target_lines(run.stdout)) == len(reached)
     row = final_table_row(run.stdout)
     assert row[:2] == ["body", f"{len(reached)}/{TARGETS}"]
-    assert "run time 12.0 s" in run.stdout
+    assert re.search(r"run time 12\.[0-3] s", run.stdout)
 
 
 # --- in-process: arguments and start failures (no full trial) ---------------------------------------

@@ -31,6 +31,7 @@ from daemon.commands.client import client_zenoh_config, daemon_endpoints, read_s
 from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest
 from daemon.commands.zenoh_server import CommandServer
 from daemon.config.models import Config, ZenohConfig
+from daemon.output.zenoh_security import ZenohSecurityConfig
 from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.commands import (
     CommandCodecError,
@@ -443,7 +444,11 @@ def test_cli_prints_one_line_and_exits_by_acceptance(daemon_factory: Any, capsys
 
 def test_cli_names_the_key_and_endpoints_when_no_daemon_answers(capsys: Any) -> None:
     port = free_port()
-    nobody = ZenohConfig(prefix="lab2/bodylink", listen=(f"tcp/0.0.0.0:{port}",))
+    nobody = ZenohConfig(
+        prefix="lab2/bodylink",
+        listen=(f"tcp/0.0.0.0:{port}",),
+        security=ZenohSecurityConfig(allow_unauthenticated_network=True),
+    )
     assert daemon_endpoints(nobody) == (f"tcp/127.0.0.1:{port}",)  # a daemon on every interface
     assert cli(nobody, "stop", "--timeout", "0.5") == 1
     error = capsys.readouterr().err

@@ -25,7 +25,7 @@ BODYLINK = Path(sys.executable).parent / "bodylink"
 BAD_CONFIGS: dict[str, tuple[str, list[str]]] = {
     "unknown_top_level_key": (
         "colour: blue\n",
-        ["colour: unknown key", "'blue'", "allowed here: control, inputs, loop, robot"],
+        ["colour: unknown key", "'blue'", "allowed here: control, inputs, loop, record, robot, safety"],
     ),
     "unknown_nested_key": (
         "loop:\n  rat_hz: 100\n",
@@ -241,3 +241,28 @@ def test_a_non_finite_start_pose_is_rejected(tmp_path: Path) -> None:
 def test_a_missing_adapter_kind_names_the_allowed_kinds(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="'fake', 'kortex'"):
         load_config(write(tmp_path, "robot:\n  adapter:\n    lag_s: 0.1\n"))
+
+
+LAB_CONFIG = REPO / "config.lab.yaml"
+
+
+def test_the_lab_config_is_valid_and_opens_zenoh_only_with_authentication() -> None:
+    config = load_config(LAB_CONFIG)
+    assert config.robot.adapter.kind == "kortex" and config.inputs.body.kind == "natnet"
+    assert any(not endpoint.startswith("tcp/127.") for endpoint in config.zenoh.listen)
+    security = config.zenoh.security
+    assert security.dictionary_file and security.access_control.enabled
+    # The same file without its security section is refused: it would expose the arm to the network.
+    data = yaml.safe_load(LAB_CONFIG.read_text(encoding="utf-8"))
+    del data["zenoh"]["security"]
+    with pytest.raises(ConfigError, match=r"zenoh\.listen"):
+        parse_config(data, "lab-without-security.yaml")
+
+
+def test_the_lab_config_names_every_missing_piece_on_a_machine_without_the_lab(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["run", "--config", str(LAB_CONFIG), "--duration", "1"]) == 1
+    err = capsys.readouterr().err
+    for slot in ("body (natnet)", "joystick (spacemouse)", "robot (kortex)"):
+        assert slot in err, err

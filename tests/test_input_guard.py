@@ -296,7 +296,11 @@ def test_body_guard_invariants(steps: list[tuple[str, float, object]], frames: i
     previous: BodyGuardResult | None = None
     returned_quat: np.ndarray | None = None
     dropped_before = 0
+    latest_now = -math.inf
     for kind, now, sample in steps:
+        # The guard judges a reference stale once it has seen it old, even if a later tick's time
+        # goes backwards: so does this check.
+        latest_now = max(latest_now, now) if math.isfinite(now) else latest_now
         if kind == "sample":
             last_sample = sample
         elif kind == "reset":
@@ -320,7 +324,7 @@ def test_body_guard_invariants(steps: list[tuple[str, float, object]], frames: i
             assert float(np.dot(out.quat_xyzw, returned_quat)) >= 0.0
         returned_quat = out.quat_xyzw
         reference = previous.sample if previous is not None else None
-        if reference is not None and now - reference.receive_time_s <= LIMITS.zero_s:  # tracking
+        if reference is not None and latest_now - reference.receive_time_s <= LIMITS.zero_s:  # tracking
             scale = 1
             if reference.frame_number is not None and out.frame_number is not None:
                 scale = min(max(out.frame_number - reference.frame_number, 1), 10)
@@ -363,10 +367,9 @@ def joystick_guard() -> JoystickSampleGuard:
     return JoystickSampleGuard(SafetyConfig(), JOYSTICK_LIMITS, deadband=0.08)
 
 
-def test_joystick_starts_gated_and_opens_from_rest() -> None:
+def test_joystick_first_seen_deflected_is_gated_until_rest() -> None:
+    """A stick already pushed when the daemon first hears it counts only after it was let go."""
     guard = joystick_guard()
-    start = guard.update(None, None, 0.0)
-    assert (start.state, start.needs_rest, start.buttons, start.age_s) == ("missing", True, (), None)
     pushed = guard.update(stick(0.01), None, 0.01)
     assert (pushed.state, pushed.needs_rest) == ("fresh", True) and not np.any(pushed.deflection)
     rest = guard.update(stick(0.02, (0.05, -0.08, 0.0), (True, False)), None, 0.02)
@@ -379,6 +382,21 @@ def test_joystick_starts_gated_and_opens_from_rest() -> None:
     moving = guard.update(stick(0.03), None, 0.03)
     np.testing.assert_array_equal(moving.deflection, (0.5, 0.0, 0.0))
     assert not moving.deflection.flags.writeable
+
+
+def test_a_joystick_silent_since_the_start_counts_from_its_first_push() -> None:
+    """A SpaceMouse says nothing until touched: silence since the start is rest, so the first push
+    after arming moves the point (it is not swallowed by the rest gate)."""
+    guard = joystick_guard()
+    start = guard.update(None, None, 0.0)
+    assert (start.state, start.needs_rest, start.buttons, start.age_s) == ("missing", False, (), None)
+    moving = guard.update(stick(0.01), None, 0.01)
+    assert (moving.state, moving.needs_rest) == ("fresh", False)
+    np.testing.assert_array_equal(moving.deflection, (0.5, 0.0, 0.0))
+    # After a stop the gate closes again and only a report at rest opens it.
+    guard.require_rest()
+    gated = guard.update(stick(0.02), None, 0.02)
+    assert gated.needs_rest and not np.any(gated.deflection)
 
 
 def test_a_resting_joystick_may_be_silent_forever() -> None:

@@ -1,11 +1,15 @@
 """The daemon fed by a fake Motive server over real UDP on 127.0.0.1, end to end, on the real clock.
 
 - The thorax poses Motive sends (Y up) come out of ``bodylink/state`` (over a real Zenoh session)
-  converted to W: exactly for the identity registration, to float64 rounding of the float32 wire
+  converted to W, once the body guard has acquired the stream (``safety.reacquire_frames``
+  consecutive frames, each within the jump thresholds of the one before): exactly for the identity
+  registration (the quaternion normalised in float64), to float64 rounding of the float32 wire
   values for a non-identity ``motive_in_world``; NatNet 3.1 and 4.1.
 - A body-mode trial completes with a simulated operator standing in the Motive volume: its thorax
   streamed through the fake server (:class:`adapters.natnet.operator_feed.OperatorMotiveFeed`),
-  watching the daemon's state over Zenoh as a headset wearer would.
+  watching the daemon's state over Zenoh as a headset wearer would; the daemon starts disarmed,
+  is armed by the simulated participant, never stops for the body during the trial and ends the run
+  with a controlled stop.
 """
 
 from __future__ import annotations
@@ -41,6 +45,12 @@ zenoh = pytest.importorskip("zenoh")
 
 VERSIONS = (NatNetVersion(3, 1), NatNetVersion(4, 1))
 TIMEOUT_S = 5.0
+# These runs are on the real clock, in Python, next to a fake Motive and a Zenoh peer: on a loaded
+# two-core test machine a thread can be starved for more than the default 50 ms body limit or the
+# 100 ms watchdog, and every stop latches (the participant never re-arms). What is tested here is
+# the path over UDP, not those limits (they have their own tests on the simulated clock).
+REAL_CLOCK_BODY_AGE_LIMITS = {"decelerate_s": 0.5, "zero_s": 1.0, "lost_s": 5.0}
+REAL_CLOCK_WATCHDOG_TIMEOUT_S = 1.0
 
 # A registration that exercises every part: a turn about W's z and a tilt, and an offset.
 _TURN = quat_normalized([0.05, -0.08, math.sin(math.radians(20.0)), math.cos(math.radians(20.0))])
@@ -58,15 +68,47 @@ def _f32(values: Any) -> tuple[float, ...]:
     return tuple(float(v) for v in np.asarray(values, dtype=np.float32))
 
 
+def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of two (x, y, z, w) quaternions."""
+    (ax, ay, az, aw), (bx, by, bz, bw) = a, b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
 def _thorax_poses_yup(count: int, seed: int) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
-    """Distinct thorax poses in Motive's Y-up frame (chest height 1.0-1.6 m), float32-exact."""
+    """Distinct thorax poses in Motive's Y-up frame (chest height 1.0-1.6 m), float32-exact.
+
+    A walk a person could make between frames: each pose 1-3 cm and 3-15 deg from the one before,
+    well inside the guard's jump thresholds (a marker swap would be rejected), and in the same
+    quaternion hemisphere (the guard keeps the sign continuous).
+    """
     rng = np.random.default_rng(seed)
+    position = np.array([rng.uniform(-2.0, 2.0), rng.uniform(1.2, 1.4), rng.uniform(-2.0, 2.0)])
+    quat = rng.normal(size=4)
+    quat = quat / np.linalg.norm(quat)
     poses = []
     for _ in range(count):
-        position = (rng.uniform(-2.0, 2.0), rng.uniform(1.0, 1.6), rng.uniform(-2.0, 2.0))
-        quat = rng.normal(size=4)
-        poses.append((_f32(position), _f32(quat / np.linalg.norm(quat))))
+        poses.append((_f32(position), _f32(quat)))
+        direction = rng.normal(size=3)
+        position = position + direction / np.linalg.norm(direction) * rng.uniform(0.01, 0.03)
+        axis = rng.normal(size=3)
+        half_angle = math.radians(rng.uniform(3.0, 15.0)) / 2.0
+        turn = np.concatenate([axis / np.linalg.norm(axis) * math.sin(half_angle), [math.cos(half_angle)]])
+        quat = _quat_multiply(turn, quat)
+        quat = quat / np.linalg.norm(quat)
     return poses
+
+
+def _normalised(quat_xyzw: tuple[float, ...]) -> tuple[float, ...]:
+    """What the body guard does to an accepted quaternion: divide by its float64 norm."""
+    quat = np.array(quat_xyzw, dtype=np.float64)
+    return tuple(float(v) for v in quat / float(np.linalg.norm(quat)))
 
 
 def _run_async(coroutine: Coroutine[Any, Any, Any]) -> Any:
@@ -79,10 +121,16 @@ def _run_async(coroutine: Coroutine[Any, Any, Any]) -> Any:
 
 
 def _daemon_config(
-    command_port: int, zenoh_endpoint: str | None, *, task: dict[str, Any], registration: dict[str, Any]
+    command_port: int,
+    zenoh_endpoint: str | None,
+    *,
+    task: dict[str, Any],
+    registration: dict[str, Any],
+    arm_after_s: float | None = 0.3,
 ) -> Config:
     return Config.model_validate(
         {
+            "simulated_operator": {"arm_after_s": arm_after_s},
             "control": {"mode": "body"},
             "inputs": {
                 "body": {
@@ -95,7 +143,9 @@ def _daemon_config(
                     "motive_in_world": registration,
                 },
                 "joystick": {"kind": "simulated"},
+                "body_age_limits": REAL_CLOCK_BODY_AGE_LIMITS,
             },
+            "safety": {"watchdog_timeout_s": REAL_CLOCK_WATCHDOG_TIMEOUT_S},
             "task": task,
             "zenoh": (
                 {"enabled": False}
@@ -222,34 +272,52 @@ def test_sent_thorax_poses_reach_the_state(
     with FakeMotiveServer(version) as server:
         server.set_body(FakeRigidBody(1, "thorax", tracking_valid=False))
         server.set_body(FakeRigidBody(2, "wand", (0.5, 1.0, 0.5)))  # a second body, never chosen
+        # Nobody arms: the poses are shown whatever the status, and a stop for a stale body (the
+        # real clock between two poses) would make the guard re-acquire the stream.
         config = _daemon_config(
-            server.command_port, endpoint, task={"enabled": False}, registration=registration
+            server.command_port,
+            endpoint,
+            task={"enabled": False},
+            registration=registration,
+            arm_after_s=None,
         )
         with Daemon(config, MonotonicClock(config.loop.spin_s)) as daemon:
             recorder = subscribe(daemon.keys)
             source = _body_source(daemon)
             pipeline = daemon.pipeline
 
+            async def send_and_use(position: tuple[float, ...], quat: tuple[float, ...]) -> int:
+                """Send one frame and wait until a tick has read it; return its frame number."""
+                server.update_body(1, position_m=position, quat_xyzw=quat, tracking_valid=True)
+                frame_number = server.send_frame().frame_number
+
+                def arrived() -> bool:
+                    sample = source.latest(0.0)
+                    return sample is not None and sample.frame_number == frame_number
+
+                await _poll(arrived, f"frame {frame_number} at the adapter")
+                # The loop and this coroutine share the event loop: the next tick reads this frame.
+                read_by = pipeline.tick + 1
+                await _poll(lambda: pipeline.tick >= read_by, f"a tick after frame {frame_number}")
+                return frame_number
+
             async def drive() -> None:
                 try:
                     await _poll(lambda: source.model_def is not None, "the NatNet handshake")
                     await _poll(lambda: recorder.newest_seq() >= 0, "the first state over Zenoh")
+                    frames = Config().safety.reacquire_frames
+                    # The first pose, held for the acquisition run: the guard uses nothing before.
+                    for _ in range(frames - 1):
+                        await send_and_use(*poses_yup[0])
+                        assert pipeline.last_state is not None
+                        assert pipeline.last_state.body_pose_in_world is None
+                        assert pipeline.last_state.sources.body.state == "acquiring"
                     for position, quat in poses_yup:
-                        server.update_body(1, position_m=position, quat_xyzw=quat, tracking_valid=True)
-                        frame_number = server.send_frame().frame_number
-
-                        def arrived(frame_number: int = frame_number) -> bool:
-                            sample = source.latest(0.0)
-                            return sample is not None and sample.frame_number == frame_number
-
-                        await _poll(arrived, f"frame {frame_number} at the adapter")
-                        # Hold the pose a few ticks (well inside body_timeout_s), then move on.
-                        used_from = pipeline.tick + 1
-
-                        def held(used_from: int = used_from) -> bool:
-                            return pipeline.tick >= used_from + 3
-
-                        await _poll(held, "three ticks")
+                        frame_number = await send_and_use(position, quat)
+                        state = pipeline.last_state
+                        assert state is not None and state.sources.body.state == "fresh"
+                        assert state.sources.body.frame_number == frame_number, "each pose is used"
+                        assert state.status == "disarmed" and not any(state.joint_velocity_command)
                     last_tick = pipeline.tick
                     await _poll(lambda: recorder.newest_seq() >= last_tick - 1, "the last states over Zenoh")
                 finally:
@@ -260,6 +328,8 @@ def test_sent_thorax_poses_reach_the_state(
 
             _run_async(main())
             assert source.packets_dropped == 0
+            final = pipeline.last_state
+            assert final is not None and final.sources.body.dropped == 0, "the guard rejected no frame"
 
     seen = [state.body_pose_in_world for state in recorder.states if state.body_pose_in_world is not None]
     distinct = [pose for i, pose in enumerate(seen) if i == 0 or pose != seen[i - 1]]
@@ -271,7 +341,8 @@ def test_sent_thorax_poses_reach_the_state(
         if registration_name == "identity":
             # Motive's Y up -> W's Z up, component for component: exact through UDP and JSON.
             assert shown.position == (x, -z, y)
-            assert shown.quat_xyzw == (qx, -qz, qy, qw)
+            assert shown.quat_xyzw == _normalised((qx, -qz, qy, qw))
+            np.testing.assert_allclose(shown.quat_xyzw, (qx, -qz, qy, qw), rtol=0.0, atol=1e-7)
         else:
             # Independently of the adapter's quaternion code: rotation matrices.
             rotation_zup = ROTATION_YUP_TO_ZUP @ quat_to_matrix(quat_yup) @ ROTATION_YUP_TO_ZUP.T
@@ -298,10 +369,13 @@ def test_body_mode_trial_over_udp(zenoh_link: tuple[str, Callable[[Keys], StateR
         natnet_config = config.inputs.body
         assert isinstance(natnet_config, NatNetConfig)
         # The participant is ours, not the daemon's: the daemon's simulated joystick has its own
-        # operator (idle in body mode), and the body slot is natnet, so only this one moves the link.
+        # operator (idle in body mode; it only asks to arm, through the daemon's command queue), and
+        # the body slot is natnet, so only this one moves the link.
         operator = SimulatedOperator(config.simulated_operator, config.inputs.joystick_mapping)
         feed = OperatorMotiveFeed.for_config(operator, server, clock.now, natnet_config, rate_hz=240.0)
         with Daemon(config, clock) as daemon:
+            shown: list[StateMessage] = []  # every state, in process (the Zenoh stream may drop some)
+            daemon.pipeline.displays.append(shown.append)
             recorder = subscribe(daemon.keys)
             # The participant sees what a headset sees: bodylink/state over Zenoh.
             recorder.callbacks.append(feed.observe_payload)
@@ -311,9 +385,9 @@ def test_body_mode_trial_over_udp(zenoh_link: tuple[str, Callable[[Keys], StateR
             pose_errors: list[tuple[float, float]] = []
 
             def compare_with_operator(now_s: float) -> None:
-                # Every 20th tick: the pose the daemon uses vs. the one the operator stood in.
+                # Every 10th tick: the pose the daemon uses vs. the one the operator stood in.
                 sample = source.latest(now_s)
-                if daemon.pipeline.tick % 20 or sample is None or sample.frame_number is None:
+                if daemon.pipeline.tick % 10 or sample is None or sample.frame_number is None:
                     return
                 sent = feed.pose_sent_in_world(sample.frame_number)
                 if sent is not None:
@@ -349,8 +423,21 @@ def test_body_mode_trial_over_udp(zenoh_link: tuple[str, Callable[[Keys], StateR
     assert feed.frames_tracked > 0.8 * 240.0 * elapsed_s - 240.0
     assert counters["frames_received"] >= 0.95 * feed.frames_sent
     assert counters["packets_dropped"] == 0
-    # Once the participant had arrived, the link almost never lacked a fresh body pose.
-    states = recorder.states
-    first = next(i for i, state in enumerate(states) if state.body_pose_in_world is not None)
-    holding = sum(state.status == "holding" for state in states[first:])
-    assert holding <= 0.02 * len(states[first:])
+    # Disarmed and still until the participant armed; then the body pose never went stale (no stop
+    # before the trial was done: a body loss would have latched the daemon); then the run's stop.
+    statuses = [state.status for state in shown]
+    order = [status for i, status in enumerate(statuses) if i == 0 or status != statuses[i - 1]]
+    assert order == ["disarmed", "armed", "stopping", "disarmed"], order
+    first_armed = statuses.index("armed")
+    assert all(not any(state.joint_velocity_command) for state in shown[:first_armed])
+    armed = [state for state in shown if state.status == "armed"]
+    assert all(
+        state.body_pose_in_world is not None and state.sources.body.state == "fresh" for state in armed
+    )
+    assert all(state.stop_reason == "run_ended" for state in shown[first_armed:] if state.status != "armed")
+    assert not any(shown[-1].joint_velocity_command)
+    # The trial was built around the effector at the first arm (its last target is that centre).
+    np.testing.assert_allclose(
+        trial.targets_in_world[-1], shown[first_armed].effector_position_in_world, atol=1e-12
+    )
+    assert len(recorder.states) >= 0.9 * len(shown)

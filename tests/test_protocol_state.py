@@ -19,6 +19,9 @@ from protocol.keys import Keys
 from protocol.state import (
     SCHEMA_VERSION,
     PoseMessage,
+    SourceMessage,
+    SourcesMessage,
+    StateCodecError,
     StateMessage,
     TargetMessage,
     decode_state,
@@ -31,12 +34,20 @@ SNAPSHOT = Path(__file__).parent / "snapshots" / "state_schema.json"
 def state_document(**overrides: Any) -> dict[str, Any]:
     """A valid state message as the JSON a client receives."""
     document: dict[str, Any] = {
-        "schema_version": 1,
+        "schema_version": 2,
         "t": 12.345,
         "seq": 2469,
         "mode": "dual",
-        "status": "tracking",
-        "reasons": ["speed_limited"],
+        "status": "armed",
+        "reasons": ["cartesian_speed_capped"],
+        "stop_reason": None,
+        "sources": {
+            "body": {"state": "fresh", "age_s": 0.004, "frame_number": 1481, "dropped": 0, "health": None},
+            "joystick": {
+                "state": "at_rest", "age_s": 2.5, "frame_number": None, "dropped": 1, "health": None
+            },
+        },
+        "condition_number": 8.9,
         "body_pose_in_world": {"position": [1.1, 0.2, 1.3], "quat_xyzw": [0.0, 0.0, 0.3826834, 0.9238795]},
         "link_in_body": [-0.6, 0.1, -0.8],
         "joystick_velocity_in_world": [0.05, 0.0, -0.01],
@@ -67,7 +78,7 @@ def test_round_trip_keeps_every_float_exactly() -> None:
 
 def test_null_body_and_target_round_trip() -> None:
     message = StateMessage.model_validate(
-        state_document(body_pose_in_world=None, target=None, status="holding", reasons=["body_missing"])
+        state_document(body_pose_in_world=None, target=None, status="stopping", reasons=["body_missing"])
     )
     decoded = decode_state(encode_state(message))
     assert decoded.body_pose_in_world is None and decoded.target is None
@@ -81,8 +92,18 @@ def test_a_message_built_without_validation_encodes_to_a_valid_one() -> None:
         t=1.0,
         seq=200,
         mode="body",
-        status="tracking",
+        status="armed",
         reasons=(),
+        stop_reason=None,
+        sources=SourcesMessage.model_construct(
+            body=SourceMessage.model_construct(
+                state="fresh", age_s=0.0, frame_number=None, dropped=0, health=None
+            ),
+            joystick=SourceMessage.model_construct(
+                state="missing", age_s=None, frame_number=None, dropped=0, health=None
+            ),
+        ),
+        condition_number=9.0,
         body_pose_in_world=PoseMessage.model_construct(
             position=(1.0, 0.0, 1.2), quat_xyzw=(0.0, 0.0, 0.0, 1.0)
         ),
@@ -108,15 +129,15 @@ def test_extra_fields_are_rejected(path: tuple[str, ...], where: str) -> None:
     for key in path:
         section = section[key]
     section["colour"] = "blue"
-    with pytest.raises(ValidationError, match="colour") as error:
+    with pytest.raises(StateCodecError, match="colour") as error:
         decode_state(json.dumps(document).encode())
-    assert error.value.errors()[0]["type"] == "extra_forbidden", where
+    assert "extra_forbidden" in str(error.value), where
 
 
 @pytest.mark.parametrize(
     "overrides",
     [
-        {"schema_version": 2},
+        {"schema_version": 1},
         {"mode": "telepathy"},
         {"seq": -1},
         {"link_in_body": [0.0, 1.0]},
@@ -127,7 +148,7 @@ def test_extra_fields_are_rejected(path: tuple[str, ...], where: str) -> None:
     ids=lambda overrides: next(iter(overrides)),
 )
 def test_malformed_messages_are_rejected(overrides: dict[str, Any]) -> None:
-    with pytest.raises(ValidationError):
+    with pytest.raises(StateCodecError):
         decode_state(json.dumps(state_document(**overrides)).encode())
 
 
@@ -135,14 +156,22 @@ def test_malformed_messages_are_rejected(overrides: dict[str, Any]) -> None:
 def test_required_fields_must_be_present(missing: str) -> None:
     document = state_document()
     del document[missing]
-    with pytest.raises(ValidationError, match=missing):
+    with pytest.raises(StateCodecError, match=missing):
         decode_state(json.dumps(document).encode())
 
 
-def test_garbage_is_a_validation_error() -> None:
-    for payload in (b"", b"not json", b"[1, 2, 3]", b"\xff\xfe"):
-        with pytest.raises(ValidationError):
+def test_garbage_is_a_codec_error() -> None:
+    for payload in (b"", b"not json", b"[1, 2, 3]", b"\xff\xfe", b"{" * 70_000):
+        with pytest.raises(StateCodecError):
             decode_state(payload)
+
+
+def test_non_finite_numbers_are_rejected() -> None:
+    """JSON has no NaN, but Python's JSON does: a peer's NaN or Infinity is an invalid message."""
+    for literal in ("NaN", "Infinity", "-Infinity"):
+        text = json.dumps(state_document()).replace('"t": 12.345', f'"t": {literal}')
+        with pytest.raises(StateCodecError, match="finite"):
+            decode_state(text.encode())
 
 
 def test_messages_are_frozen() -> None:

@@ -2,7 +2,9 @@
 
 Two kinds of run: the whole loopback daemon (``zenoh.enabled: false``) stepped with explicit times,
 where the operator watches the real state stream; and a scripted display (state messages built
-here), where the test decides exactly when a target appears and where the desired point is.
+here), where the test decides exactly when a target appears, where the desired point is and which
+status the daemon shows (the participant asks to arm through the command queue when it sees
+``disarmed``, and only until it has been armed once).
 """
 
 from __future__ import annotations
@@ -14,12 +16,13 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from adapters.loopback.fake_robot import FakeRobot
 from adapters.loopback.operator import SimulatedOperator
 from daemon.clock import SimulatedClock
 from daemon.config.models import Config, ControlMode, JoystickMappingConfig, SimulatedOperatorConfig
 from daemon.geometry.rotations import RigidPose, matrix_to_axis_angle
 from daemon.runtime import Daemon
-from protocol.state import StateMessage, TargetMessage
+from protocol.state import SourceMessage, SourcesMessage, StateMessage, Status, TargetMessage
 
 TICK_S = 0.005
 PIVOT_TO_MARKER_M = 0.35  # adapters.loopback.thorax.PIVOT_BELOW_MARKER_M: the lever of a lean
@@ -112,15 +115,33 @@ class ScriptedDisplay:
         self.operator = operator
         self.mode = mode
         self.seq = 0
+        self.t_s: float | None = None  # of the state being shown
         self.marker: RigidPose | None = None
 
-    def show(self, t_s: float, target_index: int, target_in_world: np.ndarray) -> None:
+    def show(
+        self,
+        t_s: float,
+        target_index: int | None,
+        target_in_world: np.ndarray = EFFECTOR,
+        status: Status = "armed",
+        stop_reason: str | None = None,
+    ) -> None:
         link = np.zeros(3) if self.marker is None else self.marker.inverse().transform_point(EFFECTOR)
+        fresh = SourceMessage(state="fresh", age_s=0.0, frame_number=None, dropped=0, health=None)
+        target = (
+            None
+            if target_index is None
+            else TargetMessage(index=target_index, position_in_world=tuple(target_in_world), radius=0.02)
+        )
         state = StateMessage(
             t=t_s,
             seq=self.seq,
             mode=self.mode,
-            status="tracking",
+            status=status,
+            reasons=() if stop_reason is None else (f"latched:{stop_reason}",),
+            stop_reason=stop_reason,
+            sources=SourcesMessage(body=fresh, joystick=fresh.model_copy(update={"state": "at_rest"})),
+            condition_number=5.0,
             body_pose_in_world=None,
             link_in_body=tuple(link),
             joystick_velocity_in_world=(0.0, 0.0, 0.0),
@@ -128,9 +149,10 @@ class ScriptedDisplay:
             effector_position_in_world=tuple(EFFECTOR),
             joint_positions=(0.0,) * 7,
             joint_velocity_command=(0.0,) * 7,
-            target=TargetMessage(index=target_index, position_in_world=tuple(target_in_world), radius=0.02),
+            target=target,
         )
         self.seq += 1
+        self.t_s = t_s
         self.operator.observe(state)
         if self.marker is None:
             sample = self.operator.body_pose(t_s)
@@ -213,3 +235,77 @@ def test_body_mode_does_not_touch_the_joystick() -> None:
     body = operator.body_pose(2.0)
     assert body is not None and display.marker is not None
     assert np.linalg.norm(body.position_in_world - display.marker.position) > 1e-3  # the trunk moved
+
+
+# Arming ----------------------------------------------------------------------------------------------
+class CommandLog:
+    """Stands in for the daemon's command queue entry (``submit(name, argument, origin)``): keeps
+    every command with the time of the state being shown when it was submitted."""
+
+    def __init__(self) -> None:
+        self.display: ScriptedDisplay | None = None
+        self.submitted: list[tuple[float, str, str | None, str]] = []
+
+    def submit(self, name: str, argument: str | None = None, origin: str = "local") -> None:
+        assert self.display is not None and self.display.t_s is not None
+        self.submitted.append((self.display.t_s, name, argument, origin))
+
+
+def _arming_operator(arm_after_s: float | None) -> tuple[ScriptedDisplay, CommandLog]:
+    log = CommandLog()
+    config = _still_operator(arm_after_s=arm_after_s)
+    log.display = ScriptedDisplay(SimulatedOperator(config, JoystickMappingConfig(), log.submit), "dual")
+    return log.display, log
+
+
+def test_asks_to_arm_after_its_delay_and_again_while_refused() -> None:
+    """Shown disarmed states from t = 0.2 s: the first request comes with the first state at or after
+    0.2 s + arm_after_s, then one every 0.5 s while the daemon stays disarmed, through the queue."""
+    display, log = _arming_operator(arm_after_s=0.3)
+    start_s = 0.2
+    for k in range(round(1.4 / TICK_S)):
+        display.show(start_s + k * TICK_S, None, status="disarmed")
+    times = [t_s for t_s, *_ in log.submitted]
+    assert [entry[1:] for entry in log.submitted] == [("arm", None, "simulated_operator")] * 3
+    assert_allclose(times, [0.5, 1.0, 1.5], atol=1e-9)
+
+
+def test_stops_asking_once_armed_and_never_rearms_after_a_stop() -> None:
+    display, log = _arming_operator(arm_after_s=0.3)
+    t_s = 0.0
+    for k in range(400):
+        t_s = k * TICK_S
+        if t_s < 0.31:
+            display.show(t_s, None, status="disarmed")
+        elif t_s < 1.0:
+            display.show(t_s, 0, status="armed")
+        elif t_s < 1.05:
+            display.show(t_s, 0, status="stopping", stop_reason="body_stale")
+        else:  # latched: re-arming is a person's explicit act, not the participant's habit
+            display.show(t_s, 0, status="disarmed", stop_reason="body_stale")
+    assert len(log.submitted) == 1 and log.submitted[0][1] == "arm"
+    assert log.submitted[0][0] == pytest.approx(0.3)
+
+
+def test_never_asks_while_stopping_or_in_fault() -> None:
+    display, log = _arming_operator(arm_after_s=0.0)
+    for k in range(300):
+        display.show(k * TICK_S, None, status="fault" if k < 150 else "stopping", stop_reason="robot_fault:x")
+    assert log.submitted == []
+
+
+def test_arm_after_null_never_asks_and_the_loopback_daemon_stays_still() -> None:
+    display, log = _arming_operator(arm_after_s=None)
+    for k in range(300):
+        display.show(k * TICK_S, None, status="disarmed")
+    assert log.submitted == []
+    clock = SimulatedClock()
+    with Daemon(_config("dual", arm_after_s=None), clock) as daemon:
+        states = []
+        for k in range(round(2.0 / TICK_S)):
+            states.append(daemon.pipeline.step(k * TICK_S))
+            clock.advance(TICK_S)
+        robot = daemon.robot
+    assert all(s.status == "disarmed" and not any(s.joint_velocity_command) for s in states)
+    assert all(s.target is None for s in states), "the trial starts at the first arm"
+    assert isinstance(robot, FakeRobot) and not np.any(robot.active_command_rad_s)

@@ -8,6 +8,12 @@ It is not a perfect follower, so that the servo is tested against something real
 - revolute joints stop at their position limits, as the firmware would stop them;
 - like a Kinova Gen3, the last command stays in force until replaced or stopped.
 
+Faults can be injected as they happen on a real arm (:meth:`FakeRobot.inject_fault`: the robot
+reports a fault and stops; :meth:`freeze_feedback`: the feedback stops updating; :meth:`fail_next`:
+the next read or send raises like a dropped connection; ``stop_hang_s``: ``stop()`` blocks like an
+RPC to an unreachable arm). Every method may be called from any thread (the watchdog stops the arm
+from its own thread).
+
 Time is pulled, not pushed: every call passes the daemon clock and the arm integrates exactly (the
 first-order response has a closed form over each interval of constant command) up to that instant,
 so the result does not depend on how often it is asked.
@@ -16,12 +22,19 @@ so the result does not depend on how often it is asked.
 from __future__ import annotations
 
 import math
+import threading
 from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
-from adapters.base import AdapterInitError, FloatArray, JointFeedback, RobotDescription
+from adapters.base import (
+    AdapterInitError,
+    AdapterOperationError,
+    FloatArray,
+    JointFeedback,
+    RobotDescription,
+)
 from adapters.registry import AdapterContext
 from daemon.config.models import FakeRobotConfig
 
@@ -56,7 +69,42 @@ class FakeRobot:
         self._pending: deque[tuple[float, FloatArray]] = deque()
         self.commands_received = 0
         self.stops_received = 0
+        self.stop_hang_s = 0.0
+        self._lock = threading.RLock()
+        self._fault: str | None = None
+        self._frozen: JointFeedback | None = None
+        self._fail_next: dict[str, str] = {}
 
+    # Fault injection ------------------------------------------------------------------------
+    def inject_fault(self, fault: str | None) -> None:
+        """The arm reports ``fault`` in its feedback (None: cleared) and, like the firmware, stops."""
+        with self._lock:
+            self._fault = fault
+            if fault is not None:
+                self._halt()
+
+    def freeze_feedback(self, frozen: bool) -> None:
+        """The feedback stops updating (a stalled cyclic channel): the same old reading comes back."""
+        with self._lock:
+            self._frozen = None
+            if frozen:
+                self._frozen = JointFeedback(
+                    self._positions_rad.copy(), self._velocities_rad_s.copy(), self._t_s, self._fault
+                )
+
+    def fail_next(self, operation: str, message: str = "connection lost") -> None:
+        """The next ``read`` or ``send`` raises :class:`AdapterOperationError` with ``message``."""
+        if operation not in ("read", "send"):
+            raise ValueError(f"operation must be read or send, not {operation!r}")
+        with self._lock:
+            self._fail_next[operation] = message
+
+    def _raise_if_failing(self, operation: str) -> None:
+        message = self._fail_next.pop(operation, None)
+        if message is not None:
+            raise AdapterOperationError("fake", f"{operation}: {message}")
+
+    # The robot adapter protocol ---------------------------------------------------------------
     def open(self) -> None:
         return None
 
@@ -64,29 +112,44 @@ class FakeRobot:
         self.stop()
 
     def read_feedback(self, now_s: float) -> JointFeedback:
-        self._advance(now_s)
-        return JointFeedback(self._positions_rad.copy(), self._velocities_rad_s.copy(), now_s)
+        with self._lock:
+            self._raise_if_failing("read")
+            self._advance(now_s)
+            if self._frozen is not None:
+                return self._frozen
+            positions, velocities = self._positions_rad.copy(), self._velocities_rad_s.copy()
+            return JointFeedback(positions, velocities, now_s, self._fault)
 
     def send_joint_velocities(self, velocities_rad_s: FloatArray, now_s: float) -> None:
         command = np.asarray(velocities_rad_s, dtype=np.float64)
         if command.shape != (self.description.joint_count,):
             raise ValueError(f"expected {self.description.joint_count} joint velocities, got {command.shape}")
-        self._advance(now_s)
-        self._pending.append((now_s + self.latency_s, command.copy()))
-        self.commands_received += 1
+        with self._lock:
+            self._raise_if_failing("send")
+            self._advance(now_s)
+            if self._fault is None:  # a faulted arm ignores motion commands
+                self._pending.append((now_s + self.latency_s, command.copy()))
+            self.commands_received += 1
 
     def stop(self) -> None:
         """Zero the command at once (a stop is not delayed like a streamed command)."""
-        if self._now_s is not None:
-            self._advance(self._now_s())
+        if self.stop_hang_s > 0.0:
+            threading.Event().wait(self.stop_hang_s)  # an RPC that does not come back in time
+        with self._lock:
+            if self._now_s is not None:
+                self._advance(self._now_s())
+            self._halt()
+            self.stops_received += 1
+
+    def _halt(self) -> None:
         self._pending.clear()
         self._active_command = np.zeros(self.description.joint_count)
-        self.stops_received += 1
 
     @property
     def active_command_rad_s(self) -> FloatArray:
         """The command the joints are following now [rad/s]."""
-        return self._active_command.copy()
+        with self._lock:
+            return self._active_command.copy()
 
     def _advance(self, now_s: float) -> None:
         while self._t_s < now_s:

@@ -10,7 +10,10 @@ link, target), with a visuomotor delay. What it does:
   lets go inside the deadband;
 - **dual mode**: a fast body rotation first, then joystick corrections (mostly depth) while the body
   keeps adjusting, as the paper observed;
-- always sways a little while standing.
+- always sways a little while standing;
+- asks to arm the daemon shortly after the session starts (``arm_after_s``), through the same
+  command queue as a button or the command line, and again every 0.5 s until armed once; after a
+  stop it never re-arms by itself (re-arming is a person's explicit act).
 
 Speeds are bounded, movements are smoothed (first order), and the whole run is deterministic for a
 seed. The operator's own dynamics advance on a fixed 5 ms step, independent of the loop rate.
@@ -19,6 +22,7 @@ seed. The operator's own dynamics advance on a fixed 5 ms step, independent of t
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
@@ -32,6 +36,7 @@ STEP_S = 0.005
 SMOOTHING_S = 0.12  # time constant of the trunk's and hand's motor response [s]
 SETTLED_RATE = 0.05  # posture rate under which the body is "settled" [rad/s]
 POSTURE_LIMITS = np.array([0.8, 0.5, 0.4])  # yaw, pitch, roll bounds [rad]
+ARM_RETRY_S = 0.5  # how often the participant asks again while the daemon refuses to arm [s]
 
 
 class SimulatedOperator:
@@ -40,10 +45,20 @@ class SimulatedOperator:
     Args:
         config: behaviour parameters (``simulated_operator`` section).
         joystick_mapping: the daemon's joystick mapping, which the participant has learned.
+        submit_command: the daemon's command queue entry (``submit(name, argument, origin)``);
+            None: the participant never arms.
     """
 
-    def __init__(self, config: SimulatedOperatorConfig, joystick_mapping: JoystickMappingConfig) -> None:
+    def __init__(
+        self,
+        config: SimulatedOperatorConfig,
+        joystick_mapping: JoystickMappingConfig,
+        submit_command: Callable[..., object] | None = None,
+    ) -> None:
         self.config = config
+        self._submit_command = submit_command
+        self._next_arm_request_s: float | None = None
+        self._has_been_armed = False
         self._rng = np.random.default_rng(config.seed)
         self._sway = Sway(self._rng, config.sway_rad, config.sway_m)
         self._device_to_world = axes_matrix(joystick_mapping.axes_in_world)
@@ -67,6 +82,19 @@ class SimulatedOperator:
             self._stance = Stance.facing(marker, effector)
             self._t_s = state.t
         self._seen.append(state)
+        self._maybe_arm(state)
+
+    def _maybe_arm(self, state: StateMessage) -> None:
+        if state.status == "armed":
+            self._has_been_armed = True
+        delay_s = self.config.arm_after_s
+        if self._has_been_armed or delay_s is None or self._submit_command is None:
+            return
+        if self._next_arm_request_s is None:
+            self._next_arm_request_s = state.t + delay_s
+        if state.status == "disarmed" and state.t >= self._next_arm_request_s:
+            self._submit_command("arm", None, "simulated_operator")
+            self._next_arm_request_s = state.t + ARM_RETRY_S
 
     # What the devices report ---------------------------------------------------------------
     def body_pose(self, now_s: float) -> PoseSample | None:

@@ -56,7 +56,9 @@ def _operator(context: AdapterContext) -> SimulatedOperator:
         raise AdapterInitError("simulated", "the simulated operator needs the config and the state stream")
 
     def make() -> SimulatedOperator:
-        operator = SimulatedOperator(config.simulated_operator, config.inputs.joystick_mapping)
+        operator = SimulatedOperator(
+            config.simulated_operator, config.inputs.joystick_mapping, context.submit_command
+        )
         observe_state(operator.observe)
         return operator
 

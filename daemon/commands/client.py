@@ -15,6 +15,7 @@ import threading
 from typing import Any
 
 from daemon.config.models import ZenohConfig
+from daemon.output.zenoh_security import apply_security
 from daemon.output.zenoh_session import ZenohError
 from protocol.codec import MAX_PAYLOAD_BYTES, decode_bounded
 from protocol.commands import (
@@ -61,6 +62,8 @@ def client_zenoh_config(config: ZenohConfig) -> Any:
     zc.insert_json5("scouting/gossip/enabled", "false")
     zc.insert_json5("listen/endpoints", "[]")
     zc.insert_json5("connect/endpoints", json.dumps(list(daemon_endpoints(config))))
+    # The daemon's own credentials (zenoh.security): a daemon opened to the network refuses others.
+    apply_security(zc, config.security, prefix=config.prefix, role="client")
     return zc
 
 
@@ -72,9 +75,11 @@ def _open_client(config: ZenohConfig) -> Any | None:
         raise ZenohError(ZENOH_INSTALL_HINT) from error
     if not daemon_endpoints(config):
         return None
+    # Built outside the try: an unsafe password file is an error of its own, not "no daemon".
+    zc = client_zenoh_config(config)
     try:
-        return zenoh.open(client_zenoh_config(config))
-    except Exception:  # zenoh raises ZError ("Unable to connect to any of [...]") when nothing listens
+        return zenoh.open(zc)
+    except Exception:  # ZError "Unable to connect": no daemon there, or it refused our credentials
         return None
 
 

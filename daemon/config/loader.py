@@ -52,6 +52,12 @@ def _fields_at(path: tuple[str | int, ...]) -> tuple[tuple[str | int, ...], list
     Returns the location without the discriminator tags pydantic inserts for tagged unions, and the
     field names allowed at the end of the path (None when the path does not end in a model).
     """
+    clean, model = _walk(path)
+    return clean, (sorted(model.model_fields) if model is not None else None)
+
+
+def _walk(path: tuple[str | int, ...]) -> tuple[tuple[str | int, ...], type[BaseModel] | None]:
+    """The location without union tags, and the model class it ends in (None if not a model)."""
     model: type[BaseModel] | None = Config
     clean: list[str | int] = []
     pending_union: list[type[BaseModel]] = []
@@ -73,7 +79,7 @@ def _fields_at(path: tuple[str | int, ...]) -> tuple[tuple[str | int, ...], list
         pending_union = models if len(models) > 1 else []
         if len(models) == 1 and _kind_of(models[0]) is not None:
             pending_union = models
-    return tuple(clean), (sorted(model.model_fields) if model is not None else None)
+    return tuple(clean), model
 
 
 def _kinds_at(loc: tuple[str | int, ...]) -> list[str]:
@@ -107,6 +113,28 @@ def _kind_of(model: type[BaseModel]) -> str | None:
     return None if field is None else str(field.default)
 
 
+_BOUND_ERRORS = ("greater_than", "greater_than_equal", "less_than", "less_than_equal")
+
+
+def _allowed_range(raw_loc: tuple[str | int, ...]) -> str | None:
+    """``0 < value <= 0.5`` for the numeric field at ``raw_loc`` (from its bounds), or None."""
+    _, model = _walk(raw_loc[:-1])
+    if model is None:
+        return None
+    field = model.model_fields.get(str(raw_loc[-1]))
+    if field is None:
+        return None
+    low = high = ""
+    for bound in field.metadata:
+        for name, symbol in (("gt", "<"), ("ge", "<=")):
+            if getattr(bound, name, None) is not None:
+                low = f"{getattr(bound, name)} {symbol} "
+        for name, symbol in (("lt", "<"), ("le", "<=")):
+            if getattr(bound, name, None) is not None:
+                high = f" {symbol} {getattr(bound, name)}"
+    return f"{low}value{high}" if low or high else None
+
+
 def _describe(error: Any) -> str:
     loc, _ = _fields_at(tuple(error["loc"]))
     _, allowed = _fields_at(tuple(error["loc"][:-1]))
@@ -124,6 +152,14 @@ def _describe(error: Any) -> str:
         return f"{key}: missing; {message}"
     if error["type"] in ("union_tag_invalid", "union_tag_not_found"):
         return f"{key}: {message}; kind must be one of {', '.join(repr(k) for k in _kinds_at(loc))}"
+    if error["type"] in _BOUND_ERRORS:
+        allowed_range = _allowed_range(tuple(error["loc"]))
+        if allowed_range is not None:
+            message = f"{message} (allowed: {allowed_range})"
+    if isinstance(value, dict):
+        # A check across several keys of a section: the message names them; the section's whole
+        # content would only bury it.
+        return f"{key}: {message}"
     return f"{key} = {value!r}: {message}"
 
 

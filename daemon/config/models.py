@@ -18,6 +18,9 @@ from adapters.hololens.config import HoloLensConfig
 from adapters.kinova.config import KortexRobotConfig
 from adapters.natnet.config import NatNetConfig
 from adapters.spacemouse.config import SpaceMouseConfig
+from daemon.config.record import RecordConfig
+from daemon.config.safety import AgeLimits, SafetyConfig
+from daemon.output.zenoh_security import ZenohSecurityConfig, check_exposure
 
 ControlMode = Literal["joystick", "body", "dual"]
 RobotModelName = Literal["gen3", "jaco2"]
@@ -119,11 +122,13 @@ class InputsConfig(StrictModel):
     body: BodyInputConfig = Field(default_factory=SimulatedBodyConfig)
     joystick: JoystickInputConfig = Field(default_factory=SimulatedJoystickConfig)
     joystick_mapping: JoystickMappingConfig = Field(default_factory=JoystickMappingConfig)
-    body_timeout_s: float = Field(
-        0.1, gt=0.0, le=1.0, description="a body sample older than this is not used; the link holds [s]"
+    body_age_limits: AgeLimits = Field(
+        default_factory=AgeLimits,
+        description="body sample ages: a stop starts / the command is zero / the source is lost [s]",
     )
-    joystick_timeout_s: float = Field(
-        0.1, gt=0.0, le=1.0, description="a joystick value older than this counts as zero [s]"
+    joystick_age_limits: AgeLimits = Field(
+        default_factory=AgeLimits,
+        description="the same for a non-zero joystick value (a joystick at rest may be silent) [s]",
     )
 
 
@@ -147,6 +152,13 @@ class SimulatedOperatorConfig(StrictModel):
     )
     sway_rad: float = Field(0.003, ge=0.0, le=0.05, description="amplitude of postural sway [rad]")
     sway_m: float = Field(0.002, ge=0.0, le=0.05, description="amplitude of translational sway [m]")
+    arm_after_s: float | None = Field(
+        0.3,
+        ge=0.0,
+        le=60.0,
+        description="the participant asks to arm this long after start, and again every 0.5 s until "
+        "armed once (never after a stop); null: never",
+    )
 
     @model_validator(mode="after")
     def _reaction_range_ordered(self) -> SimulatedOperatorConfig:
@@ -178,6 +190,10 @@ class ZenohConfig(StrictModel):
     state_rate_hz: float | None = Field(
         None, gt=0.0, le=2000.0, description="publish rate of bodylink/state [Hz]; null: every tick"
     )
+    security: ZenohSecurityConfig = Field(
+        default_factory=ZenohSecurityConfig,
+        description="who may connect and command: Zenoh authentication, access control, TLS",
+    )
 
     @field_validator("listen", "connect")
     @classmethod
@@ -192,6 +208,13 @@ class ZenohConfig(StrictModel):
                 raise ValueError(f"{endpoint!r} is not a Zenoh endpoint like tcp/127.0.0.1:7447")
         return endpoints
 
+    @model_validator(mode="after")
+    def _exposure_is_protected(self) -> ZenohConfig:
+        problems = check_exposure(self.listen, self.security, self.connect)
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
 
 class Config(StrictModel):
     """The whole daemon configuration (the defaults are the loopback backend)."""
@@ -203,3 +226,14 @@ class Config(StrictModel):
     simulated_operator: SimulatedOperatorConfig = Field(default_factory=SimulatedOperatorConfig)
     task: TaskConfig = Field(default_factory=TaskConfig)
     zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    record: RecordConfig = Field(default_factory=RecordConfig)
+
+    @model_validator(mode="after")
+    def _speeds_under_hard_caps(self) -> Config:
+        if self.control.cartesian_speed_limit_m_s > self.safety.cartesian_speed_hard_cap_m_s:
+            raise ValueError(
+                f"control.cartesian_speed_limit_m_s {self.control.cartesian_speed_limit_m_s} must not exceed "
+                f"safety.cartesian_speed_hard_cap_m_s {self.safety.cartesian_speed_hard_cap_m_s}"
+            )
+        return self

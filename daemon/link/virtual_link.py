@@ -62,6 +62,25 @@ class VirtualLink:
     def desired_position_in_world(self) -> Vec3:
         return self._desired_position_in_world.copy()
 
+    @property
+    def link_in_body(self) -> Vec3:
+        return self._link_in_body.copy()
+
+    def limit_desired(self, desired_position_in_world: Vec3, body_pose_in_world: RigidPose | None) -> None:
+        """The safety layer clamped the desired point (workspace, keep-out): make it the link's own,
+        so that the joystick's integration does not wind up beyond the boundary.
+
+        In body mode the point is a pure function of the body pose and is not written back: when the
+        body turns back, the point comes back inside by itself.
+        """
+        if self._mode == "body":
+            return
+        self._desired_position_in_world = np.array(desired_position_in_world, dtype=np.float64)
+        if self._mode == "dual" and body_pose_in_world is not None and self._anchored:
+            self._link_in_body = shape_link(
+                body_pose_in_world.rotation, body_pose_in_world.position, self._desired_position_in_world
+            )
+
     def reattach(self) -> None:
         """Reshape the link at the next step (new t0), keeping the desired point where it is."""
         self._anchored = False

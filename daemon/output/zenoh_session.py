@@ -10,14 +10,19 @@ import json
 from typing import Any
 
 from daemon.config.models import ZenohConfig
+from daemon.output.zenoh_security import SessionRole, apply_security
 
 
 class ZenohError(RuntimeError):
     """The Zenoh session could not be opened (for example: the listen port is taken)."""
 
 
-def zenoh_config(config: ZenohConfig) -> Any:
-    """A ``zenoh.Config`` for ``config``."""
+def zenoh_config(config: ZenohConfig, role: SessionRole | None = None) -> Any:
+    """A ``zenoh.Config`` for ``config``, with its authentication and access control.
+
+    A session that listens accepts peers (the daemon role: the dictionary of who may connect and the
+    access control); one that only connects is a client (it presents the credentials).
+    """
     import zenoh
 
     zc = zenoh.Config()
@@ -26,6 +31,8 @@ def zenoh_config(config: ZenohConfig) -> Any:
     zc.insert_json5("scouting/gossip/enabled", "false")
     zc.insert_json5("listen/endpoints", json.dumps(list(config.listen)))
     zc.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
+    role = role or ("daemon" if config.listen else "client")
+    apply_security(zc, config.security, prefix=config.prefix, role=role)
     return zc
 
 

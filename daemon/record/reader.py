@@ -47,7 +47,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from pydantic import ValidationError
 
 from daemon.record.writer import EVENTS_TOPIC, STATE_TOPIC, EventMessage, decode_event
-from protocol.state import StateMessage, decode_state
+from protocol.state import StateCodecError, StateMessage, decode_state
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 FOOTER_CRC_START = 1 + 8 + 8 + 8  # the footer's CRC covers its opcode, length and two offsets
@@ -240,10 +240,10 @@ class _Scan:
             return
         try:
             if topic == STATE_TOPIC:
-                self.states.append(decode_state(message.data))
+                self.states.append(decode_state(bytes(message.data)))
             elif topic == EVENTS_TOPIC:
                 self.events.append(decode_event(message.data))
-        except ValidationError:
+        except (ValidationError, StateCodecError):
             self.undecodable += 1
 
     def enter_summary(self, offset: int) -> None:

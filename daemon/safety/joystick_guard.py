@@ -174,7 +174,9 @@ class JoystickSampleGuard:
             state = freshness(age_s if age_s is not None else math.nan, self._limits)
         if has_sample and not self._at_rest and state in _STALE_STATES:
             self._needs_rest = True
-        elif has_sample and self._at_rest:
+        elif self._at_rest and reason is None:
+            # Seen at rest, or never deflected at all (a SpaceMouse is silent until touched: its
+            # first push after the start must count).
             self._needs_rest = False
         deflection = self._deflection
         if deflection is None or state != "fresh" or self._needs_rest:

@@ -285,6 +285,23 @@ def clamped_dt_s(dt_s: float, max_dt_s: float) -> float:
     return min(dt_s, max_dt_s)
 
 
+def ramp_down(previous_rad_s: FloatArray, dt_s: float, limits: OutputLimits) -> FloatArray:
+    """One tick of a controlled stop in joint space alone, for when nothing else can be trusted (the
+    Jacobian or the effector pose is non-finite): the previous command scaled down uniformly by at
+    most ``stop_deceleration * dt`` on its fastest joint, so the motion keeps its direction and no
+    joint speed grows. Zeros if the previous command is itself non-finite.
+    """
+    previous = np.asarray(previous_rad_s, dtype=np.float64)
+    if not np.all(np.isfinite(previous)):
+        return np.zeros(previous.shape)
+    peak = float(np.max(np.abs(previous))) if previous.size else 0.0
+    if peak == 0.0:
+        return np.zeros(previous.shape)
+    step = limits.stop_deceleration_rad_s2 * clamped_dt_s(dt_s, limits.max_dt_s)
+    scale = max(0.0, 1.0 - step / peak)
+    return np.asarray(previous * scale if scale > 0.0 else np.zeros(previous.shape), dtype=np.float64)
+
+
 def limit_rate(
     target_rad_s: FloatArray,
     previous_rad_s: FloatArray,

@@ -1,0 +1,98 @@
+"""What the safety layer concludes from one tick's inputs and robot feedback (pure functions).
+
+- :func:`arm_problems`: why arming is refused now (the mode's inputs fresh, the joystick at rest,
+  the robot without fault and with fresh feedback).
+- :func:`input_stop_reason`: while armed, the input problem that starts a controlled stop.
+- :func:`input_cut_reason`: the input problem that makes the command exactly zero at once (a source
+  older than its ``zero_s``: the ramp of the controlled stop is cut short).
+- :func:`robot_problem`: a robot fault, stale or non-finite feedback.
+
+Which inputs matter depends on the mode: joystick mode does not need the body, body mode does not
+need the joystick (but arming still wants it at rest, so a hand resting on it cannot start a
+motion).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from adapters.base import JointFeedback
+from daemon.config.safety import AgeLimits
+from daemon.fusion.input_frame import InputFrame
+from daemon.link.virtual_link import ControlMode
+
+USES_BODY: dict[ControlMode, bool] = {"joystick": False, "body": True, "dual": True}
+USES_JOYSTICK: dict[ControlMode, bool] = {"joystick": True, "body": False, "dual": True}
+_STALE_JOYSTICK_STATES = ("decelerate", "zero", "lost")
+# Body health reports that mean the poses themselves are wrong, not just absent: the source is
+# dropped at once (a controlled stop). Every other report (occluded, missing, no frames, ...) means
+# "no new sample": the pose is not used and the age of the last good one decides, as for silence.
+UNTRUSTED_BODY_HEALTH = ("relocalized", "unknown_body", "no_model_def", "unsupported_version")
+
+
+def _body_reason(frame: InputFrame) -> str:
+    if frame.body_health is not None:
+        return f"body_{frame.body_health}"
+    state = frame.body.state
+    return "body_stale" if state in ("decelerate", "zero") else f"body_{state}"
+
+
+def robot_problem(feedback: JointFeedback | None, now_s: float, timeout_s: float) -> str | None:
+    """``robot_fault:<text>``, ``robot_feedback_stale`` or ``robot_feedback_non_finite``; None if fine."""
+    if feedback is None:
+        return "robot_feedback_missing"
+    if feedback.fault is not None:
+        return f"robot_fault:{feedback.fault}"
+    if not np.all(np.isfinite(feedback.positions_rad)):
+        return "robot_feedback_non_finite"
+    if now_s - feedback.receive_time_s > timeout_s:
+        return "robot_feedback_stale"
+    return None
+
+
+def arm_problems(mode: ControlMode, frame: InputFrame, robot: str | None) -> list[str]:
+    """Every reason against arming now, the most important first; empty when arming may proceed."""
+    problems: list[str] = []
+    if robot is not None:
+        problems.append(robot)
+    if USES_BODY[mode] and (frame.body_health is not None or frame.body.state != "fresh"):
+        problems.append(_body_reason(frame))
+    joystick = frame.joystick
+    if USES_JOYSTICK[mode] and joystick.state == "unhealthy":
+        problems.append(f"joystick_{joystick.health}")
+    if not joystick.raw_at_rest:
+        problems.append("joystick_not_at_rest")
+    return problems
+
+
+def input_stop_reason(mode: ControlMode, frame: InputFrame) -> str | None:
+    """While armed: the input problem that starts a controlled stop, or None."""
+    if USES_BODY[mode] and (frame.body_health in UNTRUSTED_BODY_HEALTH or frame.body.state != "fresh"):
+        return _body_reason(frame)
+    joystick = frame.joystick
+    if USES_JOYSTICK[mode]:
+        if joystick.state == "unhealthy":
+            return f"joystick_{joystick.health}"
+        if joystick.state in _STALE_JOYSTICK_STATES:
+            return "joystick_stale"
+    return None
+
+
+def input_cut_reason(
+    mode: ControlMode, frame: InputFrame, body_limits: AgeLimits, joystick_limits: AgeLimits
+) -> str | None:
+    """A source older than its ``zero_s``: the command must be exactly zero now, ramp or not.
+
+    Judged by age alone (of the last good body sample; of the last non-zero joystick value), so a
+    stop that starts for another reason (a re-localised headset, an unplugged joystick) still ramps.
+    """
+    if USES_BODY[mode]:
+        age_s = frame.body.age_s
+        if age_s is None or not age_s <= body_limits.zero_s:
+            return _body_reason(frame)
+    joystick = frame.joystick
+    if USES_JOYSTICK[mode] and not joystick.raw_at_rest:
+        age_s = joystick.age_s
+        if age_s is None or not age_s <= joystick_limits.zero_s:
+            return "joystick_stale" if joystick.health is None else f"joystick_{joystick.health}"
+    return None
