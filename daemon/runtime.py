@@ -197,6 +197,9 @@ class Daemon:
         count = min(supervisor.transition_count - self._transitions_seen, len(supervisor.transitions))
         self._transitions_seen = supervisor.transition_count
         new = supervisor.transitions[-count:] if count > 0 else []
+        if new:
+            last = new[-1]
+            self.notifier.status(f"{last.after} ({last.reason})")  # what `systemctl status` shows
         if self.recorder is None:
             return
         for transition in new:
