@@ -27,14 +27,13 @@ from adapters.base import JointFeedback, RobotAdapter
 from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest
 from daemon.config.models import Config
 from daemon.fusion.input_frame import InputFrame, InputReader
-from daemon.geometry.rotations import Mat3, RigidPose
-from daemon.link.virtual_link import MODES, ControlMode, LinkOutput, VirtualLink
+from daemon.geometry.rotations import RigidPose
+from daemon.link.controller import LinkController
+from daemon.link.virtual_link import MODES, ControlMode
 from daemon.output.state_message import TickSummary, build_state, vec3
 from daemon.safety.gate import arm_problems, input_cut_reason, input_stop_reason, robot_problem
 from daemon.safety.output_limiter import OutputLimits, limit_command, ramp_down
 from daemon.safety.supervisor import SafetySupervisor, Status
-from daemon.safety.workspace import clamp_point_to_allowed
-from daemon.servo.resolved_rate import ServoLimits, resolved_rate
 from daemon.servo.robot_model import RobotModel
 from daemon.task.trial import TargetResult, Trial
 from protocol.state import StateMessage, TargetMessage
@@ -81,19 +80,8 @@ class ControlPipeline:
         self.on_target_reached: list[Callable[[TargetResult], None]] = []
         self.on_command: list[Callable[[CommandRequest, CommandReply], None]] = []
         self.supervisor = SafetySupervisor()
-        control = config.control
         self.output_limits = OutputLimits.from_config(config, model)
-        self._servo_limits = ServoLimits(
-            joint_speed_rad_s=self.output_limits.joint_speed_rad_s,
-            linear_speed_m_s=control.cartesian_speed_limit_m_s,
-            angular_speed_rad_s=control.angular_speed_limit_rad_s,
-            lower_limits_rad=model.lower_limits_rad,
-            upper_limits_rad=model.upper_limits_rad,
-            joint_limit_margin_rad=control.joint_limit_margin_rad,
-        )
-        self._mode: ControlMode = control.mode
-        self._link: VirtualLink | None = None
-        self._desired_rotation_in_world: Mat3 | None = None
+        self.control_law = LinkController(config, self.output_limits)
         self._last_t_s: float | None = None
         self._previous_command = np.zeros(model.joint_count)
         self._feedback: JointFeedback | None = None
@@ -108,7 +96,7 @@ class ControlPipeline:
 
     @property
     def mode(self) -> ControlMode:
-        return self._mode
+        return self.control_law.mode
 
     @property
     def status(self) -> Status:
@@ -151,16 +139,20 @@ class ControlPipeline:
         self._apply_faults(now_s, robot_issue)
         self._apply_commands(now_s, frame, robot_issue, effector_pose)
         if self.supervisor.status == "armed":
-            stop_reason = input_stop_reason(self._mode, frame)
+            stop_reason = input_stop_reason(self.mode, frame)
             if stop_reason is not None:
                 self.supervisor.stop(stop_reason, now_s)
 
         reasons = list(frame.reasons)
         raw = np.zeros(self.model.joint_count)
         if self.supervisor.status == "armed":
-            link_output, raw = self._control(frame, effector_pose, jacobian, dt_s, reasons)
+            link_output, raw = self.control_law.step(
+                frame, effector_pose, jacobian, joint_positions, dt_s, reasons
+            )
         else:
-            link_output = self._held_link_output(self._effector_position_shown, self.supervisor.status)
+            link_output = self.control_law.held_output(
+                self._effector_position_shown, self.supervisor.status == "stopping"
+            )
 
         status = self.supervisor.status
         limited = limit_command(
@@ -186,7 +178,7 @@ class ControlPipeline:
             command = np.zeros(self.model.joint_count)
         elif status == "stopping":
             inputs = self.config.inputs
-            cut = input_cut_reason(self._mode, frame, inputs.body_age_limits, inputs.joystick_age_limits)
+            cut = input_cut_reason(self.mode, frame, inputs.body_age_limits, inputs.joystick_age_limits)
             if cut is not None:
                 command = np.zeros(self.model.joint_count)
                 reasons.append("stop_cut")
@@ -196,7 +188,7 @@ class ControlPipeline:
             self.supervisor.stop_complete(now_s)
         if status_before in ("armed", "stopping") and self.supervisor.status in ("disarmed", "fault"):
             self._after_stop()
-            link_output = self._held_link_output(self._effector_position_shown, self.supervisor.status)
+            link_output = self.control_law.held_output(self._effector_position_shown, stopping=False)
 
         target = self._update_trial(now_s, effector_pose.position)
         stop_reason = self.supervisor.stop_reason
@@ -204,7 +196,7 @@ class ControlPipeline:
             reasons.append(f"{'fault' if self.supervisor.status == 'fault' else 'latched'}:{stop_reason}")
         summary = TickSummary(self.supervisor.status, tuple(reasons), stop_reason, limited.condition_number)
         state = build_state(
-            now_s, self.tick, self._mode, summary, frame, link_output, self._effector_position_shown,
+            now_s, self.tick, self.mode, summary, frame, link_output, self._effector_position_shown,
             joint_positions, command, target,
         )  # fmt: skip
         self.tick += 1
@@ -307,7 +299,7 @@ class ControlPipeline:
         supervisor = self.supervisor
         if request.name == "arm":
             was_armed = supervisor.status == "armed"
-            problems = arm_problems(self._mode, frame, robot_issue)
+            problems = arm_problems(self.mode, frame, robot_issue)
             pose_finite = np.all(np.isfinite(effector_pose.position)) and np.all(
                 np.isfinite(effector_pose.rotation)
             )
@@ -330,8 +322,7 @@ class ControlPipeline:
             supervisor.stop(f"operator_stop:{request.origin}", now_s)
             return None
         if request.name == "reattach":
-            if self._link is not None:
-                self._link.reattach()
+            self.control_law.reattach()
             return None
         mode = request.argument
         if mode not in MODES:
@@ -340,64 +331,15 @@ class ControlPipeline:
             problems = [p for p in arm_problems(mode, frame, robot_issue) if p != "joystick_not_at_rest"]
             if problems:
                 return problems[0]
-        self._mode = mode
-        if self._link is not None:
-            self._link.set_mode(mode)
+        self.control_law.set_mode(mode)
         return None
 
     def _anchor(self, effector_pose: RigidPose) -> None:
         """At an arm: the desired pose starts at the effector, orientation held (Eq. 2); no jump."""
-        self._link = VirtualLink(self._mode, effector_pose.position)
-        self._desired_rotation_in_world = effector_pose.rotation.copy()
+        self.control_law.anchor(effector_pose)
         self._previous_command = np.zeros(self.model.joint_count)
         if self._make_trial is not None and self.trial is None:
             self.trial = self._make_trial(effector_pose.position.copy())
-
-    # Control law ------------------------------------------------------------------------------
-    def _control(
-        self,
-        frame: InputFrame,
-        effector_pose: RigidPose,
-        jacobian: np.ndarray,
-        dt_s: float,
-        reasons: list[str],
-    ) -> tuple[LinkOutput, np.ndarray]:
-        link, rotation = self._link, self._desired_rotation_in_world
-        assert link is not None and rotation is not None  # set by _anchor when arming
-        link_output = link.step(frame.body_pose_in_world, frame.joystick_velocity_in_world, dt_s)
-        if link_output.holding:
-            reasons.append("link_holding")
-        desired, clamp_reasons = clamp_point_to_allowed(
-            link_output.desired_position_in_world, self.output_limits.workspace, self.output_limits.keep_out
-        )
-        if clamp_reasons:
-            reasons.extend(f"target_{reason}" for reason in clamp_reasons)
-            link.limit_desired(desired, frame.body_pose_in_world)
-            link_output = LinkOutput(
-                desired, link_output.link_in_body, link_output.joystick_velocity_in_world, link_output.holding
-            )
-        servo = resolved_rate(
-            effector_pose,
-            jacobian,
-            link_output.desired_position_in_world,
-            rotation,
-            self.config.control.gain_per_s,
-            self.config.control.damping,
-            self._servo_limits,
-            self._feedback.positions_rad if self._feedback is not None else None,
-        )
-        if servo.scale < 1.0:
-            reasons.append("speed_limited")
-        return link_output, servo.joint_velocities_rad_s
-
-    def _held_link_output(self, effector_position: np.ndarray, status: Status) -> LinkOutput:
-        """Not armed. While stopping, the desired point shown is where the link was left; once
-        stopped, it is the effector, where the next arm anchors the link (Eq. 2): no jump then."""
-        zero = np.zeros(3)
-        if self._link is None or status != "stopping":
-            link = zero if self._link is None else self._link.link_in_body
-            return LinkOutput(effector_position.copy(), link, zero, holding=True)
-        return LinkOutput(self._link.desired_position_in_world, self._link.link_in_body, zero, holding=True)
 
     def _update_trial(self, now_s: float, effector_position: np.ndarray) -> TargetMessage | None:
         if self.trial is None:

@@ -526,7 +526,7 @@ def test_fm13_ik_blowup_is_clamped_by_the_final_limiter(monkeypatch: pytest.Monk
             return ServoOutput(1e6 * signs, output.twist_in_world, 1.0)
         return output
 
-    monkeypatch.setattr("daemon.pipeline.resolved_rate", blowing_up)
+    monkeypatch.setattr("daemon.link.controller.resolved_rate", blowing_up)
     with run:
         run.arm_at(0.05)
         push(run, joystick, 0.1, X)

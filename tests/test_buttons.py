@@ -1,0 +1,51 @@
+"""SpaceMouse buttons as operator commands (``safety.buttons``), through the real SpaceMouse adapter.
+
+The adapter reads report bytes from a stand-in HID device (tests/spacemouse_fakes.py) once per tick,
+in step with the daemon's loop on the simulated clock; the buttons reach the pipeline in the joystick
+sample and a *new press* (not a held button) becomes the configured command, through the same
+command queue as Zenoh and the command line.
+"""
+
+from __future__ import annotations
+
+from failure_helpers import LoopRun, loopback_config
+from test_failure_modes_inputs import SpaceMouseRig
+
+
+def _press(rig: SpaceMouseRig, left: bool = False, right: bool = False) -> None:
+    from spacemouse_fakes import button_report
+
+    rig.device.send(button_report(left=left, right=right))
+
+
+def test_left_arms_right_stops_and_a_held_button_acts_once() -> None:
+    config = loopback_config("body", task={"enabled": False}, safety={"buttons": {"arm": 0, "stop": 1}})
+    with LoopRun.start(config) as run:
+        mouse = SpaceMouseRig(run)
+        run.at(0.2, lambda: _press(mouse, left=True))  # arm, and keep it held
+        run.at(0.6, lambda: _press(mouse))  # released
+        run.at(1.0, lambda: _press(mouse, right=True))  # stop
+        run.at(1.1, lambda: _press(mouse))
+        run.at(1.5, lambda: _press(mouse, right=True))  # stop again while disarmed: nothing to stop
+        run.run(2.0)
+        mouse.close()
+
+    assert all(s.status == "disarmed" for s in run.between(0.0, 0.2)), "nothing before the press"
+    armed = run.first(lambda s: s.status == "armed")
+    assert 0.2 <= armed.t <= 0.2 + 0.011, "armed by the press, at the next tick or so"
+    # Held from 0.2 s to 0.6 s: one press, one arm (the arm transition is the only one until 1.0 s).
+    assert all(s.status == "armed" for s in run.between(armed.t, 1.0))
+    stop = run.first(lambda s: s.status != "armed", from_s=armed.t)
+    assert 1.0 <= stop.t <= 1.011 and stop.stop_reason == "operator_stop:button"
+    assert all(s.status == "disarmed" for s in run.between(1.4, 2.0)), "latched; a stop re-arms nothing"
+    transitions = [(t.before, t.after) for t in run.pipeline.supervisor.transitions]
+    assert transitions.count(("disarmed", "armed")) == 1
+
+
+def test_buttons_do_nothing_unless_configured() -> None:
+    with LoopRun.start(loopback_config("body", task={"enabled": False})) as run:
+        mouse = SpaceMouseRig(run)
+        run.at(0.2, lambda: _press(mouse, left=True, right=True))
+        run.run(0.8)
+        mouse.close()
+    assert all(s.status == "disarmed" for s in run.states)
