@@ -1126,6 +1126,35 @@ def test_fm09_malformed_natnet_packets_are_dropped_and_never_keep_the_body_alive
         assert stats.ticks == len(run.states) >= 1.3 * 200 and stats.missed_ticks == 0
 
 
+def _one_bad_payload_per_tick(run: LoopRun, rig: Any, garbage: list[bytes]) -> list[int]:
+    """From 0.5 s, one bad payload per tick between the good poses (a burst of them could be dropped
+    by Zenoh itself: the publisher uses congestion control DROP, as a real-time stream should);
+    armed at 0.2 s, the good stream ends at 1.0 s. Returns the list that counts what was sent."""
+    sent: list[int] = []
+
+    def feed(now_s: float) -> None:
+        if now_s >= 0.5:
+            rig.garbage.append(garbage[len(sent) % len(garbage)])
+            sent.append(1)
+
+    run.every_tick.insert(0, feed)
+    run.arm_at(0.2)
+    run.at(1.0, setter(rig, "streaming", False))
+    return sent
+
+
+def _assert_garbage_kept_nothing_alive(run: LoopRun) -> None:
+    """Armed and moving through the garbage; once the good stream ends, a stale stop all the same;
+    the loop kept ticking on its grid (no exception, no missed tick)."""
+    assert run.statuses(0.21, 1.0) == ["armed"]
+    assert_moving(run, 0.99)
+    began, ended = stop_window(run, 1.0)
+    assert began.stop_reason == "body_stale", "garbage is no sign of life"
+    assert_stop_then_zero(run, ended, 1.3)
+    stats = run.daemon.stats
+    assert stats.ticks == len(run.states) >= 1.3 * 200 and stats.missed_ticks == 0
+
+
 def _zenoh_garbage(valid: dict[str, Any]) -> list[bytes]:
     """Bad variants of the valid message ``valid``: each one must be dropped, none may count."""
     text = json.dumps(valid)
@@ -1159,29 +1188,11 @@ def test_fm09_malformed_headset_payloads_are_dropped_and_never_keep_the_body_ali
         rig = HeadsetRig(app, run)
         valid = json.loads(app.message((0.5, 0.0, 1.5), (0.0, 0.0, 0.0, 1.0)).model_dump_json())
         garbage = _zenoh_garbage(valid)
-        sent: list[int] = []
-
-        def one_bad_payload_per_tick(now_s: float) -> None:
-            # One per tick, between good poses (a burst of them could be dropped by Zenoh itself:
-            # the publisher uses congestion control DROP, as a real-time stream should).
-            if now_s >= 0.5:
-                rig.garbage.append(garbage[len(sent) % len(garbage)])
-                sent.append(1)
-
-        run.every_tick.insert(0, one_bad_payload_per_tick)
-        run.arm_at(0.2)
-        run.at(1.0, setter(rig, "streaming", False))
+        sent = _one_bad_payload_per_tick(run, rig, garbage)
         run.run(1.3)
 
         assert rig.source.dropped == sum(sent) > 0
-        assert run.statuses(0.21, 1.0) == ["armed"]
-        assert_moving(run, 0.99)
-        began, ended = stop_window(run, 1.0)
-        assert began.stop_reason == "body_stale", "garbage is no sign of life"
-        assert_stop_then_zero(run, ended, 1.3)
-        # The loop kept ticking on its grid: no exception, no missed tick.
-        stats = run.daemon.stats
-        assert stats.ticks == len(run.states) >= 1.3 * 200 and stats.missed_ticks == 0
+        _assert_garbage_kept_nothing_alive(run)
 
 
 @zenoh_required
@@ -1195,27 +1206,9 @@ def test_fm09_malformed_bridge_payloads_are_dropped_and_never_keep_the_body_aliv
             json.dumps({**valid, "health": "bad health/with slash"}).encode(),
         ]
         dropped_before = rig.source.dropped
-        sent: list[int] = []
-
-        def one_bad_payload_per_tick(now_s: float) -> None:
-            # One per tick, between good poses (a burst of them could be dropped by Zenoh itself:
-            # the publisher uses congestion control DROP, as a real-time stream should).
-            if now_s >= 0.5:
-                rig.garbage.append(garbage[len(sent) % len(garbage)])
-                sent.append(1)
-
-        run.every_tick.insert(0, one_bad_payload_per_tick)
-        run.arm_at(0.2)
-        run.at(1.0, setter(rig, "streaming", False))
+        sent = _one_bad_payload_per_tick(run, rig, garbage)
         run.run(1.3)
         rig.lose_peer()
 
         assert rig.source.dropped - dropped_before == sum(sent) > 0
-        assert run.statuses(0.21, 1.0) == ["armed"]
-        assert_moving(run, 0.99)
-        began, ended = stop_window(run, 1.0)
-        assert began.stop_reason == "body_stale", "garbage is no sign of life"
-        assert_stop_then_zero(run, ended, 1.3)
-        # The loop kept ticking on its grid: no exception, no missed tick.
-        stats = run.daemon.stats
-        assert stats.ticks == len(run.states) >= 1.3 * 200 and stats.missed_ticks == 0
+        _assert_garbage_kept_nothing_alive(run)
