@@ -43,6 +43,7 @@ from protocol.keys import Keys
 log = logging.getLogger("bodylink.daemon")
 
 SHUTDOWN_STOP_LIMIT_S = 1.0  # a controlled stop at shutdown that takes longer is cut (then Stop())
+ROBOT_CLOSE_LIMIT_S = 2.0  # longest wait for the robot adapter to close (inside TimeoutStopSec=5s)
 
 
 class StartupError(RuntimeError):
@@ -134,7 +135,13 @@ class Daemon:
             except (AdapterError, ZenohError, OSError) as error:
                 problems.append(f"{slot} ({slot_config.kind}): {error}")
                 continue
-            self._stack.callback(adapter.close)
+            if slot == "robot":
+                self.robot = adapter  # before the callbacks below, which stop it through self.robot
+                # Closing a robot adapter talks to the arm (a Kortex session ends with zero and Stop()):
+                # bounded like every stop, so a dead link cannot hang the shutdown past systemd's limit.
+                self._stack.callback(self._bounded, adapter.close, "robot.close", ROBOT_CLOSE_LIMIT_S)
+            else:
+                self._stack.callback(adapter.close)
             if slot == "robot":
                 # Registered after close, so it runs first: the arm is stopped before it is let go.
                 self._stack.callback(self._stop_robot_bounded)
@@ -208,11 +215,15 @@ class Daemon:
 
     def _stop_robot_bounded(self) -> None:
         """Best-effort robot stop that never blocks the caller longer than the configured bound."""
-        outcome = call_with_timeout(self.robot.stop, self.config.safety.stop_call_timeout_s, "robot.stop")
+        self._bounded(self.robot.stop, "robot.stop", self.config.safety.stop_call_timeout_s)
+
+    @staticmethod
+    def _bounded(call: Callable[[], object], name: str, limit_s: float) -> None:
+        outcome = call_with_timeout(call, limit_s, name)
         if not outcome.finished:
-            log.error("robot.stop() did not return within %.2f s", self.config.safety.stop_call_timeout_s)
+            log.error("%s() did not return within %.2f s", name, limit_s)
         elif outcome.error is not None:
-            log.error("robot.stop() failed: %s", outcome.error)
+            log.error("%s() failed: %s", name, outcome.error)
 
     def _make_trial(self, center_in_world: np.ndarray) -> Trial:
         """The paper's trial around the effector's position at the first arm."""

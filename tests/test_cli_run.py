@@ -226,3 +226,25 @@ def test_a_taken_zenoh_port_fails_the_start_naming_the_endpoint(
     captured = capsys.readouterr()
     assert endpoint in captured.err
     assert "completion time per target" not in captured.out
+
+
+def test_a_failing_input_with_a_working_robot_fails_the_start_cleanly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The fake arm opens, the body source cannot: the start fails naming the body, and the arm that
+    was opened is stopped and closed on the way out (no traceback)."""
+    config_path = tmp_path / "no-motive.yaml"
+    config_path.write_text(
+        yaml.safe_dump(
+            {
+                "zenoh": {"enabled": False},
+                # An address this machine does not have: the NatNet sockets cannot be opened.
+                "inputs": {"body": {"kind": "natnet", "local_address": "192.0.2.1", "rigid_body_name": "t"}},
+            }
+        ),
+        encoding="utf-8",
+    )
+    assert main(["run", "--clock", "sim", "--duration", "1", "--config", str(config_path)]) == EXIT_FAILURE
+    err = capsys.readouterr().err
+    assert "cannot start" in err and "body (natnet)" in err and "192.0.2.1" in err
+    assert "Traceback" not in err and "robot" not in err.split("cannot start", 1)[1]

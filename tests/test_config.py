@@ -266,3 +266,21 @@ def test_the_lab_config_names_every_missing_piece_on_a_machine_without_the_lab(
     err = capsys.readouterr().err
     for slot in ("body (natnet)", "joystick (spacemouse)", "robot (kortex)"):
         assert slot in err, err
+
+
+def test_relative_file_paths_are_relative_to_the_config_file(tmp_path: Path) -> None:
+    """systemd starts the daemon in /: a secret next to the config must still be found."""
+    folder = tmp_path / "etc"
+    folder.mkdir()
+    path = write(
+        folder,
+        "zenoh:\n  security:\n    user: bodylink\n    password_file: zenoh.password\n"
+        "    dictionary_file: /etc/bodylink/users.txt\n"
+        "record:\n  path: runs/session-{start}.mcap\n",
+        "daemon.yaml",
+    )
+    config = load_config(path)
+    assert config.zenoh.security.password_file == str((folder / "zenoh.password").resolve())
+    assert config.zenoh.security.dictionary_file == "/etc/bodylink/users.txt"  # absolute: as written
+    assert config.record.path == str((folder / "runs/session-{start}.mcap").resolve())
+    assert load_config(None).record.path is None

@@ -177,8 +177,46 @@ def parse_config(data: Any, source: str = "<config>") -> Config:
         raise ConfigError(source, [_describe(e) for e in error.errors()]) from None
 
 
+def _resolve_files(config: Config, folder: Path) -> Config:
+    """File paths in the config that are relative are relative to the config file's folder (not to
+    wherever the daemon was started: systemd starts it in /)."""
+
+    def resolved(value: str | None) -> str | None:
+        if value is None or Path(value).is_absolute():
+            return value
+        return str((folder / value).resolve())
+
+    security = config.zenoh.security
+    tls = security.tls
+    if tls is not None:
+        tls = tls.model_copy(
+            update={
+                "root_ca_certificate": resolved(tls.root_ca_certificate),
+                "certificate": resolved(tls.certificate),
+                "private_key": resolved(tls.private_key),
+            }
+        )
+    security = security.model_copy(
+        update={
+            "password_file": resolved(security.password_file),
+            "dictionary_file": resolved(security.dictionary_file),
+            "tls": tls,
+        }
+    )
+    return config.model_copy(
+        update={
+            "zenoh": config.zenoh.model_copy(update={"security": security}),
+            "record": config.record.model_copy(update={"path": resolved(config.record.path)}),
+        }
+    )
+
+
 def load_config(path: str | Path | None) -> Config:
-    """Load and validate ``path``; ``None`` gives the built-in defaults (the loopback backend)."""
+    """Load and validate ``path``; ``None`` gives the built-in defaults (the loopback backend).
+
+    Relative file paths inside (Zenoh secrets, TLS files, the recording) are taken relative to the
+    config file's folder.
+    """
     if path is None:
         return Config()
     source = str(path)
@@ -193,4 +231,4 @@ def load_config(path: str | Path | None) -> Config:
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         problem = getattr(error, "problem", None) or str(error)
         raise ConfigError(source, [f"YAML syntax error at {where}{problem}"]) from None
-    return parse_config(data, source)
+    return _resolve_files(parse_config(data, source), Path(path).parent)
