@@ -49,7 +49,11 @@ class SourceMessage(_Frozen):
     )
     age_s: float | None = Field(description="age of the newest usable sample, from receipt [s]; null if none")
     frame_number: int | None = Field(description="the sender's frame counter of that sample, if it has one")
-    dropped: int = Field(ge=0, description="samples rejected so far (non-finite, bad quaternion, jump, ...)")
+    dropped: int = Field(
+        ge=0,
+        description="messages rejected so far, by the adapter (malformed packets, payloads) and by the "
+        "safety layer's guard (non-finite, bad quaternion, jump, ...)",
+    )
     health: str | None = Field(description="the adapter's own problem report (unplugged, ...), null if none")
 
 

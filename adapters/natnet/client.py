@@ -178,6 +178,11 @@ class NatNetBodySource:
         return self._latest.dropped
 
     @property
+    def dropped(self) -> int:
+        """Packets dropped so far (the name every input adapter reports its drops under)."""
+        return self.packets_dropped
+
+    @property
     def samples_received(self) -> int:
         return self._latest.received
 

@@ -46,6 +46,8 @@ class InputFrame:
         body_pose_in_world: T_{W -> E_H}, None unless the body source is fresh or decelerating.
         joystick_velocity_in_world: v_J in W after deadband and gain [m/s] (zero unless usable).
         body_health: the body adapter's own problem report (``relocalized``, ...), None if none.
+        body_adapter_dropped / joystick_adapter_dropped: messages the adapters themselves dropped so
+            far (malformed packets and payloads), beside the guards' own rejections.
     """
 
     t_s: float
@@ -54,6 +56,8 @@ class InputFrame:
     body_pose_in_world: RigidPose | None
     joystick_velocity_in_world: Vec3
     body_health: str | None = None
+    body_adapter_dropped: int = 0
+    joystick_adapter_dropped: int = 0
 
     @property
     def body_sample(self) -> PoseSample | None:
@@ -104,6 +108,14 @@ def _health_text(health: object) -> str | None:
     return text[:64] or "unknown"
 
 
+def _adapter_dropped(source: object) -> int:
+    """The adapter's own drop counter (``dropped``), 0 for an adapter without one."""
+    try:
+        return max(0, int(getattr(source, "dropped", 0)))
+    except (TypeError, ValueError):
+        return 0
+
+
 class LiveInputs:
     """Reads the live body and joystick sources once per tick, through their guards.
 
@@ -152,4 +164,13 @@ class LiveInputs:
             if np.any(joystick.deflection)
             else np.zeros(3)
         )
-        return InputFrame(now_s, body, joystick, body_pose, velocity, body_health)
+        return InputFrame(
+            now_s,
+            body,
+            joystick,
+            body_pose,
+            velocity,
+            body_health,
+            _adapter_dropped(self.body),
+            _adapter_dropped(self.joystick),
+        )

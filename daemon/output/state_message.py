@@ -55,14 +55,14 @@ def _sources(frame: InputFrame) -> SourcesMessage:
             state=body.state,
             age_s=body.age_s,
             frame_number=body.frame_number,
-            dropped=int(sum(body.dropped.values())),
+            dropped=int(sum(body.dropped.values())) + frame.body_adapter_dropped,
             health=frame.body_health,
         ),
         joystick=SourceMessage.model_construct(
             state=joystick.state,
             age_s=joystick.age_s,
             frame_number=None,
-            dropped=int(sum(joystick.dropped.values())),
+            dropped=int(sum(joystick.dropped.values())) + frame.joystick_adapter_dropped,
             health=joystick.health,
         ),
     )
