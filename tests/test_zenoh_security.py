@@ -441,3 +441,67 @@ def test_a_refused_key_is_named_and_the_password_is_not_shown(tmp_path: Path) ->
     # Zenoh's message quotes the value: the error (and its traceback) must not carry the password.
     assert "<password>" in str(raised.value) and PASSWORDS["headset"] not in str(raised.value)
     assert raised.value.__cause__ is None
+
+
+# -- the real daemon --------------------------------------------------------------------------------
+
+
+def test_the_daemon_takes_poses_and_commands_only_from_authenticated_peers(tmp_path: Path) -> None:
+    """The whole daemon (head mode: the HoloLens is the body source) with zenoh.security on: a headset
+    without credentials neither reaches the body source nor arms the arm; with the headset's
+    credentials its poses are used; the operator's CLI with the daemon's own section is answered."""
+    import time
+
+    from adapters.hololens.fake_headset import FakeHeadset
+    from daemon.clock import MonotonicClock
+    from daemon.commands.client import send_command
+    from daemon.config.models import Config
+    from daemon.runtime import Daemon
+
+    endpoint = loopback_endpoint()
+    access = ZenohAccessControlConfig(enabled=True, may_command=("bodylink",), may_publish_pose=("headset",))
+    security = daemon_security(tmp_path, access)
+    config = Config.model_validate(
+        {
+            "zenoh": {"listen": [endpoint], "security": security.model_dump()},
+            "inputs": {"body": {"kind": "hololens"}},
+            "control": {"mode": "body"},
+            "task": {"enabled": False},
+            "simulated_operator": {"arm_after_s": None},
+        }
+    )
+    pose = ((0.2, 0.0, 1.5), (0.0, 0.0, 0.0, 1.0))
+
+    def run_for(daemon: Daemon, app: FakeHeadset, seconds: float, until: Any = None) -> Any:
+        state = None
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            app.publish_pose(*pose)
+            state = daemon.pipeline.step(time.monotonic())
+            if until is not None and until(state):
+                break
+            time.sleep(0.005)
+        return state
+
+    with Daemon(config, MonotonicClock()) as daemon:
+        body = daemon.pipeline.inputs.body  # type: ignore[attr-defined]
+        with FakeHeadset(connect=[endpoint], frame="right_handed_z_up") as intruder:
+            state = run_for(daemon, intruder, 1.0)
+            assert state is not None and state.sources.body.health == "no_headset"
+            assert body.received == 0, "no pose from a peer without credentials"
+            nobody = ZenohConfig(listen=(endpoint,))  # the same endpoint, no credentials
+            assert send_command(nobody, "arm", None, timeout_s=0.5) is None
+        assert daemon.pipeline.status == "disarmed"
+
+        credentials = client_security(tmp_path, "headset", PASSWORDS["headset"])
+        with FakeHeadset(connect=[endpoint], frame="right_handed_z_up", security=credentials) as headset:
+            state = run_for(daemon, headset, 5.0, until=lambda s: s.sources.body.state == "fresh")
+            assert state is not None and state.sources.body.state == "fresh" and body.received > 10
+            operator = ZenohConfig(listen=(endpoint,), security=security)  # `bodylink arm --config`
+            replies: list[Any] = []
+            sender = threading.Thread(target=lambda: replies.append(send_command(operator, "arm", None, 2.0)))
+            sender.start()  # the loop must keep ticking to answer it
+            run_for(daemon, headset, 3.0, until=lambda s: not sender.is_alive())
+            sender.join(timeout=3.0)
+        assert replies and replies[0] is not None and replies[0].accepted, replies
+        assert daemon.pipeline.status == "armed"

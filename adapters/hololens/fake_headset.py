@@ -19,6 +19,7 @@ from typing import Any
 
 from adapters.hololens.frames import position_right_handed_to_unity, quat_right_handed_to_unity
 from daemon.config.models import ZenohConfig
+from daemon.output.zenoh_security import ZenohSecurityConfig
 from daemon.output.zenoh_session import zenoh_config as daemon_zenoh_config
 from protocol.headset import HeadsetFrame, HeadsetPoseMessage, TrackingState, encode_headset_pose
 from protocol.keys import Keys
@@ -29,6 +30,7 @@ def zenoh_config(
     connect: Sequence[str] = (),
     mode: str = "peer",
     multicast_scouting: bool = False,
+    security: ZenohSecurityConfig | None = None,
 ) -> Any:
     """A ``zenoh.Config`` that reaches peers only through the given endpoints (no gossip, no multicast).
 
@@ -37,6 +39,8 @@ def zenoh_config(
         connect: endpoints to connect to.
         mode: ``peer``, ``client`` or ``router``.
         multicast_scouting: enable multicast scouting (off for hermetic tests).
+        security: the app's own credentials (``user``, ``password_file``) for a daemon that
+            authenticates its peers; None: none.
     """
     # The daemon's own builder, so a fake headset and the daemon cannot disagree on what "hermetic" means.
     settings = ZenohConfig(
@@ -44,6 +48,7 @@ def zenoh_config(
         listen=tuple(listen),
         connect=tuple(connect),
         multicast_scouting=multicast_scouting,
+        security=security or ZenohSecurityConfig(),
     )
     return daemon_zenoh_config(settings)
 
@@ -58,6 +63,7 @@ class FakeHeadset:
         frame: the axis convention the app writes its messages in.
         clock: the headset's own clock for ``t_device_s`` [s] (``time.monotonic`` by default; it
             is a different time line from the daemon's, as on the real device).
+        security: the app's credentials for a daemon that authenticates peers (``zenoh.security``).
     """
 
     def __init__(
@@ -67,8 +73,10 @@ class FakeHeadset:
         key_prefix: str = "bodylink",
         frame: HeadsetFrame = "unity_left_handed",
         clock: Any = time.monotonic,
+        security: ZenohSecurityConfig | None = None,
     ) -> None:
         self._keys = Keys(key_prefix)
+        self._security = security
         self._connect = tuple(connect)
         self._listen = tuple(listen)
         self.frame: HeadsetFrame = frame
@@ -82,7 +90,7 @@ class FakeHeadset:
         """Open the session, declare the pose publisher and the liveliness token."""
         import zenoh
 
-        self._session = zenoh.open(zenoh_config(self._listen, self._connect))
+        self._session = zenoh.open(zenoh_config(self._listen, self._connect, security=self._security))
         # DROP + REAL_TIME + express, as the real app should: a stale head pose is worth nothing,
         # so never block the app's render loop behind one.
         self._publisher = self._session.declare_publisher(
@@ -175,9 +183,17 @@ def main(argv: Sequence[str] | None = None) -> None:
         "--frame", choices=["unity_left_handed", "right_handed_z_up"], default="unity_left_handed"
     )
     parser.add_argument("--rate-hz", type=float, default=60.0)
+    parser.add_argument("--user", help="the app's user name, for a daemon with zenoh.security")
+    parser.add_argument("--password-file", help="a file holding its password (chmod 600)")
     args = parser.parse_args(argv)
+    security = (
+        ZenohSecurityConfig(user=args.user, password_file=args.password_file) if args.user else None
+    )
     with FakeHeadset(
-        connect=args.connect or ["tcp/127.0.0.1:7447"], key_prefix=args.prefix, frame=args.frame
+        connect=args.connect or ["tcp/127.0.0.1:7447"],
+        key_prefix=args.prefix,
+        frame=args.frame,
+        security=security,
     ) as app:
         start_s = time.monotonic()
         try:
