@@ -20,7 +20,7 @@ from adapters.natnet.config import NatNetConfig
 from adapters.spacemouse.config import SpaceMouseConfig
 from daemon.config.record import RecordConfig
 from daemon.config.safety import AgeLimits, SafetyConfig
-from daemon.output.zenoh_security import ZenohSecurityConfig, check_exposure
+from daemon.config.zenoh_security import ZenohSecurityConfig, check_exposure
 
 ControlMode = Literal["joystick", "body", "dual"]
 RobotModelName = Literal["gen3", "jaco2"]
