@@ -496,7 +496,8 @@ def test_the_daemon_takes_poses_and_commands_only_from_authenticated_peers(tmp_p
         credentials = client_security(tmp_path, "headset", PASSWORDS["headset"])
         with FakeHeadset(connect=[endpoint], frame="right_handed_z_up", security=credentials) as headset:
             state = run_for(daemon, headset, 5.0, until=lambda s: s.sources.body.state == "fresh")
-            assert state is not None and state.sources.body.state == "fresh" and body.received > 10
+            assert state is not None and state.sources.body.state == "fresh"
+            assert body.received >= config.safety.reacquire_frames  # a run of valid poses re-acquires it
             operator = ZenohConfig(listen=(endpoint,), security=security)  # `bodylink arm --config`
             replies: list[Any] = []
             sender = threading.Thread(target=lambda: replies.append(send_command(operator, "arm", None, 2.0)))
