@@ -250,7 +250,6 @@ class NatNetBodySource:
         self._model_def_wanted = False
 
     def _on_frame(self, frame: FrameOfData, receive_time_s: float) -> None:
-        self.frames_received += 1
         if frame.tracked_models_changed and receive_time_s >= self._models_changed_holdoff_s:
             self._models_changed_holdoff_s = receive_time_s + self.config.connect_retry_s
             self._model_def_wanted = True
@@ -262,6 +261,8 @@ class NatNetBodySource:
         reason = self._take_sample(frame, receive_time_s)
         with self._lock:
             self._frame_status = _FrameStatus(receive_time_s, reason)
+        # Counted last: whoever sees the count grow also sees the frame's sample and status.
+        self.frames_received += 1
 
     def _target_id(self) -> int | None:
         if self.config.rigid_body_id is not None:
