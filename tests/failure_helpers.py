@@ -555,7 +555,13 @@ class BridgeRig:
 
         self.lose_peer()
         self._session = open_session(ZenohConfig(prefix=self.PREFIX, listen=(), connect=(self.endpoint,)))
-        self._publisher = self._session.declare_publisher(self.key)
+        import zenoh
+
+        # BLOCK, unlike a real bridge (DROP): these tests count every message that reaches the
+        # daemon's adapter, so the transport must not drop one when its queue is momentarily full.
+        self._publisher = self._session.declare_publisher(
+            self.key, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         # Publish only once the daemon's subscriber is known to this session (else the first
         # messages would go nowhere, and a test could not say how many arrived).
         publisher = self._publisher
