@@ -25,13 +25,6 @@ from daemon.safety.input_guard import (
     JoystickSampleGuard,
 )
 
-_BODY_REASONS = {
-    "decelerate": "body_stale",
-    "zero": "body_stale",
-    "lost": "body_lost",
-    "acquiring": "body_acquiring",
-    "missing": "body_missing",
-}
 _JOYSTICK_REASONS = {"decelerate": "joystick_stale", "zero": "joystick_stale", "lost": "joystick_lost"}
 
 
@@ -68,13 +61,23 @@ class InputFrame:
         return self.joystick.buttons
 
     @property
+    def body_problem(self) -> str | None:
+        """Why the body source is not fully usable now: the adapter's own report (``body_occluded``)
+        or the guard's verdict (``body_stale``, ``body_lost``, ``body_acquiring``, ``body_missing``);
+        None while it is fresh and healthy."""
+        if self.body_health is not None:
+            return f"body_{self.body_health}"
+        state = self.body.state
+        if state == "fresh":
+            return None
+        return "body_stale" if state in ("decelerate", "zero") else f"body_{state}"
+
+    @property
     def reasons(self) -> tuple[str, ...]:
         """Machine-readable reasons why an input is not usable now (``body_stale``, ...)."""
         reasons: list[str] = []
-        if self.body_health is not None:
-            reasons.append(f"body_{self.body_health}")
-        elif self.body.state in _BODY_REASONS:
-            reasons.append(_BODY_REASONS[self.body.state])
+        if self.body_problem is not None:
+            reasons.append(self.body_problem)
         joystick = self.joystick
         if joystick.state == "unhealthy":
             reasons.append(f"joystick_{joystick.health}")

@@ -31,10 +31,8 @@ UNTRUSTED_BODY_HEALTH = ("relocalized", "unknown_body", "no_model_def", "unsuppo
 
 
 def _body_reason(frame: InputFrame) -> str:
-    if frame.body_health is not None:
-        return f"body_{frame.body_health}"
-    state = frame.body.state
-    return "body_stale" if state in ("decelerate", "zero") else f"body_{state}"
+    # Called only where the body is known not to be usable; "body_stale" if the frame says nothing.
+    return frame.body_problem or "body_stale"
 
 
 def robot_problem(feedback: JointFeedback | None, now_s: float, timeout_s: float) -> str | None:
@@ -55,8 +53,9 @@ def arm_problems(mode: ControlMode, frame: InputFrame, robot: str | None) -> lis
     problems: list[str] = []
     if robot is not None:
         problems.append(robot)
-    if USES_BODY[mode] and (frame.body_health is not None or frame.body.state != "fresh"):
-        problems.append(_body_reason(frame))
+    body_problem = frame.body_problem
+    if USES_BODY[mode] and body_problem is not None:
+        problems.append(body_problem)
     joystick = frame.joystick
     if USES_JOYSTICK[mode] and joystick.state == "unhealthy":
         problems.append(f"joystick_{joystick.health}")
