@@ -141,15 +141,12 @@ def _check_config(config: Config) -> int:
     return 0
 
 
-_KEEP_TEARDOWN_HANDLERS = [False]
-
-
-def _run(config: Config, args: argparse.Namespace) -> int:
+def _run(config: Config, args: argparse.Namespace, restore_signals: bool) -> int:
     previous = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
     try:
         return _run_daemon(config, args)
     finally:
-        if not _KEEP_TEARDOWN_HANDLERS[0]:  # called as a function (tests): leave the process as it was
+        if restore_signals:  # called as a function (tests): leave the process as it was
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
 
@@ -238,8 +235,14 @@ def _status_line(daemon: Any, elapsed_s: float) -> str:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``bodylink`` console script."""
+def main(argv: list[str] | None = None, restore_signals: bool = True) -> int:
+    """Run one ``bodylink`` command and return its exit status.
+
+    Args:
+        argv: the arguments (``sys.argv[1:]`` if None).
+        restore_signals: after ``run``, put back the SIGINT/SIGTERM handlers found at the start (a
+            caller in the same process, such as a test); the console script keeps them ignored.
+    """
     args = _parser().parse_args(argv)
     if args.command == "record-info":
         from daemon.record import describe, read_recording
@@ -268,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         return run_command(config, args)
     _setup_logging()
     try:
-        return _run(config, args)
+        return _run(config, args, restore_signals)
     except (AdapterError, ZenohError, StartupError, ValueError) as error:
         print(f"bodylink: {error}", file=sys.stderr)
         return EXIT_FAILURE
@@ -277,8 +280,7 @@ def main(argv: list[str] | None = None) -> int:
 def entry() -> None:
     """The ``bodylink`` console script: like :func:`main`, but a signal that arrives after the
     daemon has stopped, while the process exits, stays ignored (the exit status stays 0)."""
-    _KEEP_TEARDOWN_HANDLERS[0] = True
-    sys.exit(main())
+    sys.exit(main(restore_signals=False))
 
 
 if __name__ == "__main__":
