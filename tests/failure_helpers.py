@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import asyncio
 import copy
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from helpers_zenoh import wait_until
 
 from adapters.base import FloatArray, JointFeedback, JoystickSample, PoseSample, RobotAdapter
 from adapters.natnet.fake_motive import FakeMotiveServer, FakeRigidBody
@@ -137,8 +137,8 @@ PoseEdit = Callable[[PoseSample, float], PoseSample | None]
 JoystickEdit = Callable[[JoystickSample, float], JoystickSample | None]
 
 
-class ScriptedBody:
-    """A body source that passes ``inner``'s samples through, unless the test says otherwise.
+class _ScriptedSource:
+    """An input source that passes ``inner``'s samples through, unless the test says otherwise.
 
     Attributes:
         edit: applied to every new sample while set: returns the sample the loop gets (a corrupted
@@ -150,11 +150,10 @@ class ScriptedBody:
 
     def __init__(self, inner: Any) -> None:
         self.inner = inner
-        self.edit: PoseEdit | None = None
+        self.edit: Callable[[Any, float], Any] | None = None
         self.frozen = False
         self.health_reason: str | None = None
-        self._last: PoseSample | None = None
-        self.handed_out = 0
+        self._last: Any = None
 
     def open(self) -> None:
         return None
@@ -162,58 +161,46 @@ class ScriptedBody:
     def close(self) -> None:
         return None
 
-    def latest(self, now_s: float) -> PoseSample | None:
-        sample: PoseSample | None = self.inner.latest(now_s)
+    def _adjust(self, sample: Any) -> Any:
+        """The subclass's own change to a new sample before ``edit`` (none here)."""
+        return sample
+
+    def latest(self, now_s: float) -> Any:
+        sample = self.inner.latest(now_s)
         if self.frozen or sample is None:
             return self._last
+        sample = self._adjust(sample)
         if self.edit is not None:
             sample = self.edit(sample, now_s)
             if sample is None:
                 return self._last
         self._last = sample
-        self.handed_out += 1
         return sample
 
     def health(self, now_s: float) -> str | None:
         return self.health_reason
 
 
-class ScriptedJoystick:
+class ScriptedBody(_ScriptedSource):
+    """A body source (see :class:`_ScriptedSource`); ``edit`` is a :data:`PoseEdit`."""
+
+
+class ScriptedJoystick(_ScriptedSource):
     """A joystick source like :class:`ScriptedBody`, with a ``health_reason`` such as ``unplugged``.
 
-    ``override`` (a deflection) replaces the inner source's value while set, so a test can hold the
-    stick deflected, let it go to rest, or keep a non-zero value coming (refreshed every tick).
+    ``edit`` is a :data:`JoystickEdit`; ``override`` (a deflection) replaces the inner source's
+    value while set, so a test can hold the stick deflected, let it go to rest, or keep a non-zero
+    value coming (refreshed every tick).
     """
 
     def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.edit: JoystickEdit | None = None
+        super().__init__(inner)
         self.override: tuple[float, float, float] | None = None
-        self.frozen = False
-        self.health_reason: str | None = None
-        self._last: JoystickSample | None = None
 
-    def open(self) -> None:
-        return None
-
-    def close(self) -> None:
-        return None
-
-    def latest(self, now_s: float) -> JoystickSample | None:
-        sample: JoystickSample | None = self.inner.latest(now_s)
-        if self.frozen or sample is None:
-            return self._last
-        if self.override is not None:
-            sample = replace(sample, deflection=np.array(self.override, dtype=np.float64))
-        if self.edit is not None:
-            sample = self.edit(sample, now_s)
-            if sample is None:
-                return self._last
-        self._last = sample
-        return sample
-
-    def health(self, now_s: float) -> str | None:
-        return self.health_reason
+    def _adjust(self, sample: Any) -> Any:
+        if self.override is None:
+            return sample
+        return replace(sample, deflection=np.array(self.override, dtype=np.float64))
 
 
 # -- running the real loop ------------------------------------------------------------------------
@@ -330,12 +317,8 @@ WAIT_TIMEOUT_S = 3.0
 
 
 def wait_for(condition: Callable[[], bool], what: str, timeout_s: float = WAIT_TIMEOUT_S) -> None:
-    """Poll ``condition`` (0.2 ms) until it holds; fail naming ``what`` after ``timeout_s`` [s] (wall)."""
-    deadline_s = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline_s:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.0002)
+    """:func:`helpers_zenoh.wait_until`, polling every 0.2 ms: the loop waits on it every tick."""
+    wait_until(condition, what, timeout_s, poll_s=0.0002)
 
 
 @dataclass

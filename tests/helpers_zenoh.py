@@ -47,13 +47,16 @@ def hermetic_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> 
     return zenoh_config(ZenohConfig(mode="peer", listen=tuple(listen), connect=tuple(connect)))
 
 
-def wait_until(condition: Callable[[], bool], what: str, timeout_s: float = POLL_TIMEOUT_S) -> None:
-    """Poll ``condition`` every 10 ms until it holds; fail naming ``what`` after ``timeout_s`` [s]."""
+def wait_until(
+    condition: Callable[[], bool], what: str, timeout_s: float = POLL_TIMEOUT_S, poll_s: float = 0.01
+) -> None:
+    """Poll ``condition`` every ``poll_s`` [s] until it holds; fail naming ``what`` after
+    ``timeout_s`` [s] (wall time)."""
     deadline_s = time.monotonic() + timeout_s
     while not condition():
         if time.monotonic() > deadline_s:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.01)
+        time.sleep(poll_s)
 
 
 def wait_for_count(

@@ -27,6 +27,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from pydantic import ValidationError
+from safety_helpers import SettableBodySource, SettableJoystickSource
 
 from adapters.base import AdapterInitError, BodyPoseSource, JoystickSample, JoystickSource, PoseSample
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
@@ -288,36 +289,16 @@ def test_sources_satisfy_the_seams_and_need_a_session(clock: FakeClock) -> None:
 # -- the bridge side, without network ----------------------------------------------------------
 
 
-class ScriptedSource:
-    """An input adapter whose newest sample and health the test sets (as a device thread would)."""
-
-    def __init__(self) -> None:
-        self.sample: PoseSample | JoystickSample | None = None
-        self.health_reason: str | None = None
-
-    def open(self) -> None:
-        return None
-
-    def close(self) -> None:
-        return None
-
-    def latest(self, now_s: float) -> Any:
-        return self.sample
-
-    def health(self, now_s: float) -> str | None:
-        return self.health_reason
-
-
 def pose(receive_time_s: float, x: float = 0.5) -> PoseSample:
     return PoseSample(np.array([x, 0.0, 1.0]), np.array([0.0, 0.0, 0.0, 1.0]), receive_time_s, 9.0, 42)
 
 
 def test_forwarder_publishes_each_new_sample_once() -> None:
-    source, sent = ScriptedSource(), list[bytes]()
+    source, sent = SettableBodySource(), list[bytes]()
     forwarder = SampleForwarder("body", source, sent.append)
     assert not forwarder.poll(0.0)  # nothing yet
     source.sample = pose(1.0)
-    source.health_reason = "recording mode"  # not a token: made one
+    source.health_text = "recording mode"  # not a token: made one
     assert forwarder.poll(1.0)
     assert not forwarder.poll(1.1) and not forwarder.poll(1.2)  # the same sample is not repeated
     source.sample = pose(1.3, x=0.6)
@@ -329,7 +310,7 @@ def test_forwarder_publishes_each_new_sample_once() -> None:
 
 
 def test_forwarder_drops_unpublishable_samples() -> None:
-    source, sent = ScriptedSource(), list[bytes]()
+    source, sent = SettableBodySource(), list[bytes]()
     forwarder = SampleForwarder("body", source, sent.append)
     source.sample = PoseSample(np.array([math.nan, 0.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]), 2.0)
     assert not forwarder.poll(2.0) and not forwarder.poll(2.1)
@@ -337,7 +318,7 @@ def test_forwarder_drops_unpublishable_samples() -> None:
 
 
 def test_forwarder_joystick_message() -> None:
-    source, sent = ScriptedSource(), list[bytes]()
+    source, sent = SettableJoystickSource(), list[bytes]()
     forwarder = SampleForwarder("joystick", source, sent.append)
     numpy_buttons: Any = tuple(np.array([True, False]))  # as a device might hand them out
     source.sample = JoystickSample(np.array([0.25, 0.0, -1.0]), numpy_buttons, 4.0)
@@ -425,7 +406,7 @@ def test_joystick_samples_over_zenoh(daemon_session: tuple[Any, int], clock: Fak
         publisher = bridge_session.declare_publisher(
             source.key, congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME
         )
-        device = ScriptedSource()
+        device = SettableJoystickSource()
         forwarder = SampleForwarder("joystick", device, publisher.put)
         stamp = [0.0]
 

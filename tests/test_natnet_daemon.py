@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from failure_helpers import natnet_body_config
 from helpers_zenoh import hermetic_config, loopback_endpoint, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -133,15 +134,7 @@ def _daemon_config(
             "simulated_operator": {"arm_after_s": arm_after_s},
             "control": {"mode": "body"},
             "inputs": {
-                "body": {
-                    "kind": "natnet",
-                    "server_address": "127.0.0.1",
-                    "local_address": "127.0.0.1",
-                    "command_port": command_port,
-                    "use_multicast": False,
-                    "rigid_body_name": "thorax",
-                    "motive_in_world": registration,
-                },
+                "body": {**natnet_body_config(command_port), "motive_in_world": registration},
                 "joystick": {"kind": "simulated"},
                 "body_age_limits": REAL_CLOCK_BODY_AGE_LIMITS,
             },

@@ -49,6 +49,7 @@ from hypothesis import HealthCheck, event, settings
 from hypothesis import strategies as st
 from hypothesis.control import currently_in_test_context
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
+from safety_helpers import SettableBodySource, SettableJoystickSource
 
 from adapters.base import FloatArray, JointFeedback, JoystickSample, PoseSample
 from adapters.loopback.fake_robot import FakeRobot
@@ -145,30 +146,6 @@ class RecordingRobot:
             raise
         self.failed = False
         self.sent.append(Sent(now_s, command, status, self.positions_rad.copy(), raised=False))
-
-
-class ScriptedBody:
-    """A body source that hands out whatever sample the test put there last (like a LatestValue)."""
-
-    def __init__(self) -> None:
-        self.sample: Any = None
-        self.health_reason: str | None = None
-
-    def open(self) -> None:
-        return None
-
-    def close(self) -> None:
-        return None
-
-    def latest(self, now_s: float) -> Any:
-        return self.sample
-
-    def health(self, now_s: float) -> str | None:
-        return self.health_reason
-
-
-class ScriptedJoystick(ScriptedBody):
-    """The joystick counterpart of :class:`ScriptedBody`."""
 
 
 def within_one_rate_step(previous: FloatArray, out: FloatArray, bound: float, rescaled: bool) -> bool:
@@ -307,8 +284,9 @@ class PipelineSafety(RuleBasedStateMachine):
         self.robot = RecordingRobot(fake, lambda: pipeline.supervisor.status)
         pipeline.robot = self.robot
         pipeline.displays.clear()  # the simulated participant's eyes: not needed, and it costs time
-        self.body = ScriptedBody()
-        self.joystick = ScriptedJoystick()
+        # Sources whose newest sample (any object at all, as the fuzzing draws it) the test sets.
+        self.body = SettableBodySource()
+        self.joystick = SettableJoystickSource()
         pipeline.inputs.body = self.body  # type: ignore[attr-defined]
         pipeline.inputs.joystick = self.joystick  # type: ignore[attr-defined]
         self.armed_once = False
@@ -463,7 +441,7 @@ class PipelineSafety(RuleBasedStateMachine):
         self.streaming = streaming
 
     def body_health(self, reason: str | None) -> None:
-        self.body.health_reason = reason
+        self.body.health_text = reason
 
     def body_bad_value(self, index: int, number: float) -> None:
         """One frame with one coordinate (0-2 position, 3-6 quaternion) replaced."""
@@ -541,7 +519,7 @@ class PipelineSafety(RuleBasedStateMachine):
         self.joystick_override = lambda t_s: JoystickSample(np.zeros(3), buttons, t_s)  # type: ignore[arg-type]
 
     def joystick_health(self, reason: str | None) -> None:
-        self.joystick.health_reason = reason
+        self.joystick.health_text = reason
 
     # -- the operator and the robot ---------------------------------------------------------------
 
