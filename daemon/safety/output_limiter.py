@@ -210,12 +210,12 @@ def ramp_down(previous_rad_s: FloatArray, dt_s: float, limits: OutputLimits) -> 
     previous = np.asarray(previous_rad_s, dtype=np.float64)
     if not np.all(np.isfinite(previous)):
         return np.zeros(previous.shape)
-    peak = float(np.max(np.abs(previous))) if previous.size else 0.0
-    if peak == 0.0:
-        return np.zeros(previous.shape)
-    step = limits.stop_deceleration_rad_s2 * clamped_dt_s(dt_s, limits.max_dt_s)
-    scale = max(0.0, 1.0 - step / peak)
-    return np.asarray(previous * scale if scale > 0.0 else np.zeros(previous.shape), dtype=np.float64)
+    # The rate stage toward a zero target, with no joint braking on its own: one uniform step.
+    step_s = clamped_dt_s(dt_s, limits.max_dt_s)
+    no_braking = np.zeros(previous.shape, dtype=bool)
+    zero = np.zeros(previous.shape)
+    out, _ = limit_rate(zero, previous, step_s, limits.stop_deceleration_rad_s2, no_braking, 0.0)
+    return out
 
 
 def _zero_command(joint_count: int, reasons: tuple[str, ...], condition: float = math.inf) -> LimitedCommand:
