@@ -11,6 +11,8 @@ import asyncio
 import time
 from typing import Protocol
 
+from daemon.wake_timer import WakeTimer, open_wake_timer
+
 
 class Clock(Protocol):
     """Time source of the daemon, in seconds on a monotonic time line.
@@ -33,28 +35,45 @@ class Clock(Protocol):
 class MonotonicClock:
     """``time.monotonic`` with a precise ``sleep_until``.
 
-    Event-loop timers are only good to about a millisecond (libuv rounds to whole ms), so the clock
-    sleeps on the event loop until ``spin_s`` before the deadline and then spins on the monotonic
-    clock. ``spin_s = 0`` trades tick precision for the lowest CPU use.
+    Event-loop timers are only good to about a millisecond (the selector rounds its timeout up to
+    whole milliseconds), so on Linux the clock sleeps on a timerfd read by the event loop
+    (:mod:`daemon.wake_timer`): the loop wakes at the deadline, to the kernel's timer, without
+    spinning, and other tasks run while it sleeps. ``spin_s`` is how long before the deadline the
+    sleep ends, the rest spun on the monotonic clock: it hides the wake-up's own latency (the
+    event loop's turn, the scheduler) at the price of that much CPU per tick. Where timerfd is not
+    available (or ``precise_wake`` is false) the sleep is the event loop's timer, and ``spin_s``
+    must cover its millisecond rounding.
 
     Args:
         spin_s: how long before a deadline to stop sleeping and spin [s].
+        precise_wake: use the timerfd where available.
     """
 
-    def __init__(self, spin_s: float = 0.0005) -> None:
+    def __init__(self, spin_s: float = 0.0005, precise_wake: bool = True) -> None:
         if spin_s < 0.0:
             raise ValueError("spin_s must be >= 0")
         self.spin_s = spin_s
         self.realtime = True
+        self._timer: WakeTimer | None = open_wake_timer() if precise_wake else None
+
+    @property
+    def wake(self) -> str:
+        """How the clock sleeps: ``timerfd`` or ``asyncio`` (the event loop's timer)."""
+        return "asyncio" if self._timer is None else self._timer.name
 
     def now(self) -> float:
         return time.monotonic()
 
     async def sleep_until(self, deadline_s: float) -> None:
-        remaining = deadline_s - time.monotonic()
-        if remaining > self.spin_s:
-            await asyncio.sleep(remaining - self.spin_s)
-        # Spin without yielding: the last fraction of a millisecond is below the timer resolution.
+        # A deadline already gone returns at once, without yielding: a late tick starts now.
+        wake_s = deadline_s - self.spin_s
+        if wake_s > time.monotonic():
+            timer = self._timer
+            if timer is not None and not timer.busy:
+                await timer.sleep_until(wake_s)
+            else:  # no timerfd here, or a second sleeper on this clock: the event loop's timer
+                await asyncio.sleep(wake_s - time.monotonic())
+        # Spin without yielding: the last fraction of a tick is below the wake-up's precision.
         while time.monotonic() < deadline_s:
             pass
 
