@@ -28,8 +28,9 @@ run: $(STAMP)
 	$(BIN)/bodylink run --config config.yaml --clock real
 
 lint: $(STAMP)
-	$(BIN)/ruff check daemon adapters protocol tests scripts
+	$(BIN)/ruff check common protocol adapters daemon apps tests scripts
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 test: $(STAMP) lint
 	$(BIN)/python -m pytest

@@ -3,7 +3,7 @@
 Each hardware or fake adapter implements one of these small protocols. Device threads (a NatNet
 socket, a HID reader, a Zenoh callback) write into a :class:`LatestValue`; the control loop reads
 each source once per tick with ``latest(now_s)``, so a tick sees one consistent snapshot and a
-recording can replace the live sources (see ``daemon.fusion``).
+recording can replace the live sources (see ``daemon.sense``).
 
 Time: every ``*_time_s`` / ``now_s`` here is the daemon's monotonic clock [s], never a sender's
 stamp. A sample is stamped on receipt; a device's own stamp travels alongside for latency figures.
@@ -17,10 +17,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Generic, Protocol, TypeVar, runtime_checkable
 
-import numpy as np
-from numpy.typing import NDArray
-
-FloatArray = NDArray[np.float64]
+from common.arrays import FloatArray
 
 
 @dataclass(frozen=True, slots=True)

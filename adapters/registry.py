@@ -61,13 +61,13 @@ class AdapterContext:
 # visible here, and nothing is imported until chosen.
 _REGISTRY: dict[str, dict[str, str]] = {
     "body": {
-        "simulated": "adapters.loopback.simulated_inputs:create_body_source",
+        "simulated": "apps.participant.inputs:create_body_source",
         "natnet": "adapters.natnet.client:create",
         "hololens": "adapters.hololens.subscriber:create",
         "zenoh": "adapters.bridge.subscriber:create_body_source",
     },
     "joystick": {
-        "simulated": "adapters.loopback.simulated_inputs:create_joystick_source",
+        "simulated": "apps.participant.inputs:create_joystick_source",
         "spacemouse": "adapters.spacemouse.device:create",
         "zenoh": "adapters.bridge.subscriber:create_joystick_source",
     },

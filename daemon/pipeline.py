@@ -3,15 +3,15 @@
 :meth:`ControlPipeline.step` is what the fixed-rate loop calls every tick and what tests and replay
 call directly with their own times. Data flow of a tick:
 
-1. read every input once, through its guard (``daemon.fusion``, ``daemon.safety.input_guard``);
+1. read every input once, through its guard (``daemon.fusion``, ``daemon.sense.input_guard``);
 2. read the arm's joints (a fault, stale or non-finite feedback is a fault of the daemon) and compute
-   the effector pose and Jacobian (``daemon.servo.robot_model``);
+   the effector pose and Jacobian (``daemon.control.robot_model``);
 3. apply faults, operator commands and button presses to the state machine (``daemon.safety``);
 4. while armed: advance the virtual link (``daemon.link``, the paper's Eqs. 2-6), clamp the desired
    point to the allowed space, and run the resolved-rate servo (``daemon.servo``);
-5. limit the command, always, as the last stage (``daemon.safety.output_limiter``): speed,
+5. limit the command, always, as the last stage (``daemon.limit.output_limiter``): speed,
    acceleration, joint limits, singularity, workspace; a controlled stop is its ramp to zero, aimed
-   at an input's zero deadline when one is near (``daemon.safety.stop_profile``);
+   at an input's zero deadline when one is near (``daemon.limit.stop_profile``);
 6. send it to the robot adapter; a finished stop ends with explicit zero speeds and ``stop()``;
 7. update the task (``daemon.task``: the trial, or a study session) and hand the state message to
    every display (Zenoh, recorder, participant).
@@ -31,18 +31,18 @@ from collections.abc import Callable
 import numpy as np
 
 from adapters.base import JointFeedback, RobotAdapter
+from common.rotations import RigidPose
+from common.vocabulary import MODES, ControlMode, Status
 from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest, Report
 from daemon.config.models import Config
-from daemon.fusion.input_frame import InputFrame, InputReader
-from daemon.geometry.rotations import RigidPose
-from daemon.link.controller import LinkController
-from daemon.link.virtual_link import MODES, ControlMode
-from daemon.output.state_message import TickSummary, build_state, vec3
-from daemon.safety.gate import arm_problems, input_cut_reason, input_stop_reason, robot_problem
-from daemon.safety.output_limiter import OutputLimits, limit_command, ramp_down
-from daemon.safety.stop_profile import time_to_zero_deadline_s
-from daemon.safety.supervisor import SafetySupervisor, Status
-from daemon.servo.robot_model import RobotModel
+from daemon.control.link_controller import LinkController
+from daemon.control.robot_model import RobotModel
+from daemon.decide.gate import arm_problems, input_cut_reason, input_stop_reason, robot_problem
+from daemon.decide.supervisor import SafetySupervisor
+from daemon.limit.output_limiter import OutputLimits, limit_command, ramp_down
+from daemon.limit.stop_profile import time_to_zero_deadline_s
+from daemon.report.state_message import TickSummary, build_state, vec3
+from daemon.sense.input_frame import InputFrame, InputReader
 from daemon.task.task import FreeTeleoperation, Task, TaskView
 from daemon.task.trial import TargetResult, Trial
 from protocol.state import StateMessage, TargetMessage
@@ -90,7 +90,9 @@ class ControlPipeline:
         self.on_reports: list[Callable[[list[Report], float], None]] = []
         self.supervisor = SafetySupervisor()
         self.output_limits = OutputLimits.from_config(config, model)
-        self.control_law = LinkController(config, self.output_limits)
+        self.control_law = LinkController(
+            config, self.output_limits.servo_limits, self.output_limits.allowed_space
+        )
         self._last_t_s: float | None = None
         self._previous_command = np.zeros(model.joint_count)
         self._feedback: JointFeedback | None = None

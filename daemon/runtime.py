@@ -23,23 +23,23 @@ import numpy as np
 
 from adapters import registry
 from adapters.base import AdapterError, RobotDescription
+from daemon.act.bounded_call import call_with_timeout
 from daemon.clock import Clock
 from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest
 from daemon.config.models import Config
-from daemon.fusion.input_frame import LiveInputs
+from daemon.control.robot_model import RobotModel
+from daemon.decide.background_faults import BackgroundFaults
+from daemon.decide.watchdog import LoopWatchdog
 from daemon.loop import LoopStats, run_fixed_rate
-from daemon.output.state_publisher import StatePublisher
-from daemon.output.systemd import SystemdNotifier
-from daemon.output.zenoh_session import ZenohError, open_session
 from daemon.pipeline import ControlPipeline, Display
 from daemon.record import Recorder, RecordingOpenError
 from daemon.record.channels import RUN_TOPIC
 from daemon.record.run_info import run_message
 from daemon.record.taps import TappedRobot, TickTape, tapped_body, tapped_joystick
-from daemon.safety.background_faults import BackgroundFaults
-from daemon.safety.bounded_call import call_with_timeout
-from daemon.safety.watchdog import LoopWatchdog
-from daemon.servo.robot_model import RobotModel
+from daemon.report.state_publisher import StatePublisher
+from daemon.report.systemd import SystemdNotifier
+from daemon.report.zenoh_session import ZenohError, open_session
+from daemon.sense.input_frame import LiveInputs
 from daemon.task.task import EventSink, FreeTeleoperation, SingleTrial, Task
 from protocol.keys import Keys
 from protocol.state import StateMessage

@@ -24,6 +24,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.vocabulary import ControlMode
 from protocol.codec import decode_bounded
 
 SCHEMA_VERSION: Literal[1] = 1
@@ -53,7 +54,7 @@ class SessionMessage(BaseModel):
         description="the trial under way, or the next one to run in rest (0-based); null when none is left"
     )
     trial_name: str | None = Field(description='its name, such as "Body 2"')
-    trial_mode: Literal["joystick", "body", "dual"] | None = Field(description="its control mode")
+    trial_mode: ControlMode | None = Field(description="its control mode")
     trial_count: int = Field(ge=1, description="trials in the schedule")
     trials_complete: int = Field(ge=0, description="trials completed so far")
     attempt: int | None = Field(description="attempt number of the trial under way (1 first); null otherwise")

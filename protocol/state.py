@@ -10,11 +10,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.vocabulary import ControlMode, Status
 from protocol.codec import decode_bounded
 
 SCHEMA_VERSION: Literal[2] = 2
-
-Status = Literal["disarmed", "armed", "stopping", "fault"]
 
 Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]
@@ -81,7 +80,7 @@ class StateMessage(_Frozen):
     schema_version: Literal[2] = SCHEMA_VERSION
     t: float = Field(description="daemon monotonic clock [s]")
     seq: int = Field(ge=0, description="tick counter of the daemon; a gap means ticks not published or lost")
-    mode: Literal["joystick", "body", "dual"]
+    mode: ControlMode
     status: Status = Field(
         description="disarmed (no motion until an explicit arm) | armed | stopping (a controlled stop "
         "ramps down) | fault (stopped; the operator must clear it)"

@@ -24,6 +24,7 @@ import time
 from typing import Any
 
 from adapters.base import AdapterError
+from adapters.joystick_mapping import at_rest
 from adapters.registry import AdapterContext
 from adapters.spacemouse.config import SpaceMouseConfig
 from adapters.spacemouse.device import SpaceMouseSource
@@ -35,7 +36,6 @@ from adapters.spacemouse.report_gaps import (
     lost_reports_tolerated,
 )
 from daemon.config import ConfigError, load_config
-from daemon.safety.joystick_guard import at_rest
 
 
 def budget(decelerate_s: float, poll_interval_s: float) -> dict[str, Any]:

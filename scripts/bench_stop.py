@@ -41,8 +41,8 @@ import numpy as np
 import yaml
 
 from adapters.base import PoseSample
+from apps.commands.client import read_state
 from daemon.clock import SimulatedClock
-from daemon.commands.client import read_state
 from daemon.config import Config, parse_config
 from daemon.record import read_recording
 from daemon.runtime import Daemon
@@ -189,7 +189,7 @@ def _signal_run(folder: Path, armed: bool, index: int) -> dict[str, float]:
     config_path.write_text(yaml.safe_dump(document), encoding="utf-8")
     config: Config = parse_config(document, str(config_path))
     process = subprocess.Popen(
-        [sys.executable, "-m", "daemon.cli", "run", "--clock", "real", "--config", str(config_path)],
+        [sys.executable, "-m", "apps.cli", "run", "--clock", "real", "--config", str(config_path)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from daemon.config.models import ControlConfig
-from daemon.servo.resolved_rate import ServoLimits
-from daemon.servo.robot_model import RobotModel
+from daemon.control.resolved_rate import ServoLimits
+from daemon.control.robot_model import RobotModel
 
 
 @pytest.fixture(scope="session")

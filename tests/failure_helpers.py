@@ -26,10 +26,11 @@ from typing import Any
 import numpy as np
 from helpers_zenoh import wait_until
 
-from adapters.base import FloatArray, JointFeedback, JoystickSample, PoseSample, RobotAdapter
+from adapters.base import JointFeedback, JoystickSample, PoseSample, RobotAdapter
 from adapters.natnet.fake_motive import FakeMotiveServer, FakeRigidBody
 from adapters.natnet.frames import Registration
-from adapters.natnet.operator_feed import world_pose_to_motive
+from apps.motive_feed import world_pose_to_motive
+from common.arrays import FloatArray
 from daemon.clock import SimulatedClock
 from daemon.commands.queue import CommandRequest
 from daemon.config.models import Config
@@ -534,7 +535,7 @@ class BridgeRig:
     def restart_peer(self) -> None:
         """A (new) bridge session connects to the daemon and declares its publisher."""
         from daemon.config.models import ZenohConfig
-        from daemon.output.zenoh_session import open_session
+        from daemon.report.zenoh_session import open_session
 
         self.lose_peer()
         self._session = open_session(ZenohConfig(prefix=self.PREFIX, listen=(), connect=(self.endpoint,)))

@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from daemon.config.models import ZenohConfig
-from daemon.output.zenoh_session import zenoh_config
+from daemon.report.zenoh_session import zenoh_config
 
 LOOPBACK = "127.0.0.1"
 POLL_TIMEOUT_S = 5.0

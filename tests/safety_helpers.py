@@ -6,7 +6,7 @@
   report their own health.
 - :class:`SettableBodySource` / :class:`SettableJoystickSource`: sources whose latest sample the test
   sets by hand (any stamp), for the guards' age rules.
-- :class:`ScriptedInputs`: the input seam (``daemon.fusion.input_frame.InputReader``) with a scripted
+- :class:`ScriptedInputs`: the input seam (``daemon.sense.input_frame.InputReader``) with a scripted
   body pose and joystick velocity in W; the samples pass the real guards (acquisition run, ages,
   rest gate), and the seam counts the pipeline's ``require_joystick_rest`` / ``forget_body`` calls.
 - :func:`body_verdict` / :func:`joystick_verdict` / :func:`input_frame`: a hand-made
@@ -27,15 +27,18 @@ from typing import Any
 
 import numpy as np
 
-from adapters.base import FloatArray, JointFeedback, JoystickSample, PoseSample, RobotAdapter
+from adapters.base import JointFeedback, JoystickSample, PoseSample, RobotAdapter
+from adapters.joystick_mapping import axes_matrix
 from adapters.loopback.fake_robot import FakeRobot
-from daemon.config.models import Config, ControlMode
-from daemon.fusion.input_frame import InputFrame, InputReader, LiveInputs
-from daemon.fusion.joystick_mapping import axes_matrix
-from daemon.geometry.rotations import RigidPose
+from common.arrays import FloatArray
+from common.rotations import RigidPose
+from common.vocabulary import ControlMode
+from daemon.config.models import Config
+from daemon.control.robot_model import RobotModel
 from daemon.pipeline import ControlPipeline
 from daemon.runtime import robot_description
-from daemon.safety.input_guard import (
+from daemon.sense.input_frame import InputFrame, InputReader, LiveInputs
+from daemon.sense.input_guard import (
     BODY_DROP_REASONS,
     JOYSTICK_DROP_REASONS,
     BodyGuardResult,
@@ -43,7 +46,6 @@ from daemon.safety.input_guard import (
     JoystickGuardResult,
     JoystickState,
 )
-from daemon.servo.robot_model import RobotModel
 from protocol.state import StateMessage
 
 BodyScript = Callable[[float], RigidPose | None]

@@ -8,8 +8,8 @@ import threading
 
 import pytest
 
-from daemon.safety import background_faults
-from daemon.safety.background_faults import BackgroundFaults
+from daemon.decide import background_faults
+from daemon.decide.background_faults import BackgroundFaults
 
 
 class RecordingHook:

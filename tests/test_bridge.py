@@ -31,13 +31,6 @@ from safety_helpers import SettableBodySource, SettableJoystickSource
 
 from adapters.base import AdapterInitError, BodyPoseSource, JoystickSample, JoystickSource, PoseSample
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
-from adapters.bridge.publisher import (
-    EXIT_CONFIG,
-    EXIT_FAILURE,
-    SampleForwarder,
-    run_at_rate,
-    run_bridge,
-)
 from adapters.bridge.subscriber import (
     BridgedBodySource,
     BridgedJoystickSource,
@@ -47,8 +40,15 @@ from adapters.bridge.subscriber import (
 from adapters.natnet.fake_motive import FakeMotiveServer, FakeRigidBody
 from adapters.natnet.packets import MessageId
 from adapters.registry import AdapterContext
+from apps.bridge.publisher import (
+    EXIT_CONFIG,
+    EXIT_FAILURE,
+    SampleForwarder,
+    run_at_rate,
+    run_bridge,
+)
 from daemon.config.models import Config, ZenohConfig
-from daemon.output.zenoh_session import open_session
+from daemon.report.zenoh_session import open_session
 from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.keys import Keys
 from protocol.samples import (

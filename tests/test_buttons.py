@@ -56,8 +56,8 @@ def test_a_stop_button_on_a_joystick_that_cannot_report_blocks_arming_in_every_m
     it drives nothing) an unhealthy joystick (never spoke, unplugged) is a reason not to arm."""
     from safety_helpers import input_frame, joystick_verdict
 
-    from daemon.geometry.rotations import RigidPose
-    from daemon.safety.gate import arm_problems
+    from common.rotations import RigidPose
+    from daemon.decide.gate import arm_problems
 
     silent = joystick_verdict(state="unhealthy", health="never_spoke")
     frame = input_frame(1.0, RigidPose.identity(), joystick=silent)

@@ -23,7 +23,7 @@ import pytest
 import yaml
 from helpers_zenoh import loopback_endpoint
 
-from daemon.cli import EXIT_CONFIG, EXIT_FAILURE, main
+from apps.cli import EXIT_CONFIG, EXIT_FAILURE, main
 
 BODYLINK = Path(sys.executable).parent / "bodylink"
 TARGETS = 30  # the default trial: 15 sphere points, each followed by a return to the center

@@ -26,12 +26,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 from test_protocol_state import state_document
 
-from daemon.commands import cli_commands
-from daemon.commands.client import client_zenoh_config, daemon_endpoints, read_state, send_command
+from apps.commands import cli as cli_commands
+from apps.commands.client import client_zenoh_config, daemon_endpoints, read_state, send_command
 from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest
 from daemon.commands.zenoh_server import CommandServer
 from daemon.config.models import Config, ZenohConfig
-from daemon.output.zenoh_security import ZenohSecurityConfig
+from daemon.report.zenoh_security import ZenohSecurityConfig
 from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.commands import (
     CommandCodecError,

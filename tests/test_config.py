@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from daemon.cli import EXIT_CONFIG, main
+from apps.cli import EXIT_CONFIG, main
 from daemon.config import Config, ConfigError, load_config
 from daemon.config.loader import parse_config
 

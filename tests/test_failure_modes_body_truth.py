@@ -11,7 +11,7 @@ UDP where the case lives there:
   new samples under a health report. The read order (``latest()`` before ``health()``) is checked
   by a property: the age never counts from a sample newer than the newest healthy one.
 - The jump filter is bounded by what a body can do in the time elapsed on the daemon clock, with a
-  cap (``daemon.safety.body_guard.jump_allowance``): a sender that inflates its frame counter (+10,
+  cap (``daemon.sense.body_guard.jump_allowance``): a sender that inflates its frame counter (+10,
   +5) with a 40 cm / 24 cm jump is rejected and the desired point never leaps, while a genuine
   fast motion over several frames of a slow sender is followed; a property shows the bound
   whatever the frame numbers.
@@ -46,12 +46,13 @@ from test_failure_modes_inputs import (
     zenoh_required,
 )
 
-from adapters.base import FloatArray, JoystickSample, PoseSample
+from adapters.base import JoystickSample, PoseSample
+from adapters.joystick_mapping import JoystickMappingConfig
 from adapters.natnet.fake_motive import FakeMotiveServer
-from daemon.config.models import JoystickMappingConfig
+from common.arrays import FloatArray
 from daemon.config.safety import AgeLimits, SafetyConfig
-from daemon.fusion.input_frame import InputFrame, LiveInputs
-from daemon.safety.input_guard import BodySampleGuard, jump_allowance
+from daemon.sense.input_frame import InputFrame, LiveInputs
+from daemon.sense.input_guard import BodySampleGuard, jump_allowance
 from protocol.samples import BodySampleMessage, encode_sample
 from protocol.state import StateMessage
 

@@ -78,7 +78,7 @@ from failure_helpers import (
 from adapters.base import JoystickSample, PoseSample
 from adapters.natnet.fake_motive import FakeMotiveServer
 from adapters.natnet.packets import MessageId, encode_frame_of_data, encode_packet
-from daemon.geometry.rotations import RigidPose
+from common.rotations import RigidPose
 from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.state import StateMessage, decode_state, encode_state
 
@@ -141,7 +141,7 @@ def largest_step_rad_s(commands: np.ndarray) -> float:
 
 
 def ramp_step_bound_rad_s(run: LoopRun, start_rad_s: np.ndarray, began_s: float, deadline_s: float) -> float:
-    """The largest per-tick step of a stop against an input's zero deadline (daemon.safety.stop_profile):
+    """The largest per-tick step of a stop against an input's zero deadline (daemon.limit.stop_profile):
     the decrement of the straight line from the last armed command ``start_rad_s`` (one tick before
     ``began_s``) to zero at ``deadline_s`` [s], or the stop deceleration's step if that is steeper."""
     decel = run.daemon.config.safety.stop_deceleration_rad_s2
@@ -885,7 +885,7 @@ def test_fm06_stuck_spacemouse_value_is_exactly_zero_beyond_the_zero_age() -> No
 
 @zenoh_required
 def test_fm07_hololens_stream_lost_stops_and_latches(endpoint: str) -> None:
-    from adapters.hololens.fake_headset import FakeHeadset
+    from apps.fake_headset import FakeHeadset
 
     with (
         LoopRun.start(HeadsetRig.config(endpoint)) as run,
@@ -920,7 +920,7 @@ def test_fm07_hololens_stream_lost_stops_and_latches(endpoint: str) -> None:
 
 @zenoh_required
 def test_fm07_hololens_relocalization_stops_using_it_and_latches(endpoint: str) -> None:
-    from adapters.hololens.fake_headset import FakeHeadset
+    from apps.fake_headset import FakeHeadset
 
     report_s = 0.4
     config = HeadsetRig.config(
@@ -963,7 +963,7 @@ def test_fm07_hololens_relocalization_stops_using_it_and_latches(endpoint: str) 
 
 @zenoh_required
 def test_fm07_hololens_relocalization_stop_ramps(endpoint: str) -> None:
-    from adapters.hololens.fake_headset import FakeHeadset
+    from apps.fake_headset import FakeHeadset
 
     with (
         LoopRun.start(HeadsetRig.config(endpoint)) as run,
@@ -1187,7 +1187,7 @@ def _zenoh_garbage(valid: dict[str, Any]) -> list[bytes]:
 
 @zenoh_required
 def test_fm09_malformed_headset_payloads_are_dropped_and_never_keep_the_body_alive(endpoint: str) -> None:
-    from adapters.hololens.fake_headset import FakeHeadset
+    from apps.fake_headset import FakeHeadset
 
     with (
         LoopRun.start(HeadsetRig.config(endpoint)) as run,

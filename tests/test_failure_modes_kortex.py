@@ -49,7 +49,7 @@ from adapters.kinova.kortex_session import (
 from adapters.registry import AdapterContext
 from daemon.clock import SimulatedClock
 from daemon.config.loader import ConfigError, parse_config
-from daemon.safety.watchdog import THREAD_NAME, LoopWatchdog
+from daemon.decide.watchdog import THREAD_NAME, LoopWatchdog
 
 STEP_S = 0.010  # one control tick at 100 Hz
 GEN3 = RobotDescription(

@@ -35,14 +35,14 @@ from pydantic import Field
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
 from adapters.bridge.subscriber import BridgedBodySource, BridgedJoystickSource
 from adapters.hololens.config import HoloLensConfig, TransformConfig
-from adapters.hololens.fake_headset import FakeHeadset, json_utility_payload
 from adapters.hololens.subscriber import HoloLensBodySource
 from adapters.registry import AdapterContext
 from adapters.zenoh_input import DROP_SUMMARY_INTERVAL_S
+from apps.fake_headset import FakeHeadset, json_utility_payload
+from common.rotations import quat_to_matrix
 from daemon.clock import SimulatedClock
 from daemon.commands.queue import CommandQueue, CommandReply
 from daemon.commands.zenoh_server import CommandServer
-from daemon.geometry.rotations import quat_to_matrix
 from protocol.codec import CodecError, InboundMessage
 from protocol.commands import CommandRequestMessage, decode_command_reply, decode_command_request
 from protocol.headset import HeadsetPoseMessage, decode_headset_pose

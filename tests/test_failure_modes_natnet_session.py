@@ -34,13 +34,11 @@ from failure_helpers import LoopRun, MotiveRig, speed, wait_for
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from adapters.base import FloatArray
 from adapters.natnet.client import NatNetBodySource, create
 from adapters.natnet.config import NatNetConfig
 from adapters.natnet.fake_motive import FakeMotiveServer, FakeRigidBody
 from adapters.natnet.frame_of_data import PARAM_TRACKED_MODELS_CHANGED
 from adapters.natnet.frames import Registration
-from adapters.natnet.operator_feed import world_pose_to_motive
 from adapters.natnet.packets import (
     FrameOfData,
     MessageId,
@@ -56,6 +54,8 @@ from adapters.natnet.packets import (
 )
 from adapters.natnet.session import FRAME_COUNTER_RESTART_FRAMES, ServerSessions
 from adapters.registry import AdapterContext
+from apps.motive_feed import world_pose_to_motive
+from common.arrays import FloatArray
 from daemon.clock import SimulatedClock
 from protocol.state import StateMessage
 

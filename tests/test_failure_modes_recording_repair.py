@@ -46,7 +46,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from test_failure_modes_system import moving, start_daemon, wait_for_state
 
-from daemon.cli import EXIT_CONFIG, EXIT_FAILURE, main
+from apps.cli import EXIT_CONFIG, EXIT_FAILURE, main
 from daemon.config.record import RecordConfig
 from daemon.record import STATE_TOPIC, read_recording
 from daemon.record.repair import REPAIR_METADATA, RepairError, RepairResult, repair_recording, repaired_path

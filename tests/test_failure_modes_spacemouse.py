@@ -46,6 +46,7 @@ from spacemouse_fakes import (
 from test_failure_modes_inputs import TICK_S, arm_replies, assert_moving, stop_window
 
 from adapters.base import AdapterInitError
+from adapters.joystick_mapping import JoystickMappingConfig, at_rest
 from adapters.registry import AdapterContext
 from adapters.spacemouse.config import SpaceMouseConfig
 from adapters.spacemouse.device import HIDRAW_QUEUE_REPORTS, SpaceMouseSource
@@ -55,13 +56,12 @@ from adapters.spacemouse.report_gaps import (
     held_gap_statistics,
     lost_reports_tolerated,
 )
-from daemon.cli import main
+from apps.cli import main
+from apps.commands.joystick_check import check_joystick, participant_from_config, verdict
 from daemon.clock import SimulatedClock
-from daemon.commands.joystick_check import check_joystick, participant_from_config, verdict
 from daemon.config import Config, load_config
-from daemon.config.models import JoystickMappingConfig
 from daemon.config.safety import AgeLimits, SafetyConfig
-from daemon.safety.joystick_guard import JoystickSampleGuard, at_rest
+from daemon.sense.joystick_guard import JoystickSampleGuard
 
 REPO = Path(__file__).resolve().parents[1]
 LAB_CONFIG = REPO / "config.lab.yaml"

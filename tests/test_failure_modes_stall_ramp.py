@@ -53,13 +53,13 @@ from adapters.base import BodyPoseSource, PoseSample
 from adapters.natnet.fake_motive import FakeMotiveServer
 from daemon.clock import MonotonicClock, SimulatedClock
 from daemon.commands.queue import CommandRequest
-from daemon.fusion.input_frame import LiveInputs
+from daemon.control.robot_model import RobotModel
+from daemon.decide.supervisor import SafetySupervisor
+from daemon.limit.output_limiter import OutputLimits, limit_command, speed_cap_scale
+from daemon.limit.stop_profile import DEADLINE_DECELERATION_BOUND_RAD_S2
 from daemon.record import read_recording
 from daemon.runtime import Daemon
-from daemon.safety.output_limiter import OutputLimits, limit_command, speed_cap_scale
-from daemon.safety.stop_profile import DEADLINE_DECELERATION_BOUND_RAD_S2
-from daemon.safety.supervisor import SafetySupervisor
-from daemon.servo.robot_model import RobotModel
+from daemon.sense.input_frame import LiveInputs
 from protocol.state import StateMessage
 
 TICK_S = 0.005

@@ -97,18 +97,19 @@ from failure_helpers import (
 )
 from helpers_zenoh import hermetic_config, loopback_endpoint, wait_until
 
-from adapters.base import BodyPoseSource, FloatArray, PoseSample
+from adapters.base import BodyPoseSource, PoseSample
 from adapters.loopback import fake_robot
 from adapters.loopback.fake_robot import FakeRobot
-from daemon.cli import EXIT_CONFIG, EXIT_FAILURE, main
+from apps.cli import EXIT_CONFIG, EXIT_FAILURE, main
+from apps.commands.client import read_state
+from common.arrays import FloatArray
 from daemon.clock import MonotonicClock, SimulatedClock
-from daemon.commands.client import read_state
 from daemon.config.loader import parse_config
 from daemon.config.models import Config
-from daemon.fusion.input_frame import LiveInputs
+from daemon.control.resolved_rate import ServoOutput, resolved_rate
 from daemon.record import read_recording
 from daemon.runtime import Daemon
-from daemon.servo.resolved_rate import ServoOutput, resolved_rate
+from daemon.sense.input_frame import LiveInputs
 from protocol.state import StateMessage, decode_state
 
 BODYLINK = Path(sys.executable).parent / "bodylink"
@@ -526,7 +527,7 @@ def test_fm13_ik_blowup_is_clamped_by_the_final_limiter(monkeypatch: pytest.Monk
             return ServoOutput(1e6 * signs, output.twist_in_world, 1.0)
         return output
 
-    monkeypatch.setattr("daemon.link.controller.resolved_rate", blowing_up)
+    monkeypatch.setattr("daemon.control.link_controller.resolved_rate", blowing_up)
     with run:
         run.arm_at(0.05)
         push(run, joystick, 0.1, X)

@@ -18,10 +18,10 @@ from hypothesis.extra.numpy import arrays
 from numpy.testing import assert_allclose
 
 from adapters.base import AdapterInitError, RobotAdapter, RobotDescription
+from adapters.loopback.config import FakeRobotConfig
 from adapters.loopback.fake_robot import FakeRobot, create
 from adapters.registry import AdapterContext
 from daemon.clock import SimulatedClock
-from daemon.config.models import FakeRobotConfig
 
 INF = np.inf
 # Two continuous joints around one limited joint; the limits are far from where commands take it,

@@ -20,11 +20,11 @@ from pydantic import ValidationError
 
 from adapters.base import BodyPoseSource, PoseSample
 from adapters.hololens.config import HoloLensConfig, TransformConfig
-from adapters.hololens.fake_headset import FakeHeadset, zenoh_config
 from adapters.hololens.subscriber import HoloLensBodySource, create
 from adapters.registry import AdapterContext
+from apps.fake_headset import FakeHeadset, zenoh_config
+from common.rotations import quat_to_matrix
 from daemon.clock import SimulatedClock
-from daemon.geometry.rotations import quat_to_matrix
 from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.headset import (
     HeadsetCodecError,

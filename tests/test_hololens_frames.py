@@ -20,7 +20,7 @@ from adapters.hololens.frames import (
     rotation_unity_to_right_handed,
     tracked_frame_in_world,
 )
-from daemon.geometry.rotations import RigidPose, quat_to_matrix
+from common.rotations import RigidPose, quat_to_matrix
 
 finite = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False, allow_infinity=False)
 vectors = st.tuples(finite, finite, finite).map(np.array)

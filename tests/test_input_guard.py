@@ -14,7 +14,7 @@ from pydantic import ValidationError
 
 from adapters.base import JoystickSample, PoseSample
 from daemon.config.safety import AgeLimits, SafetyConfig
-from daemon.safety.input_guard import (
+from daemon.sense.input_guard import (
     BODY_DROP_REASONS,
     JOYSTICK_DROP_REASONS,
     BodyGuardResult,

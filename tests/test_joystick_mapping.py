@@ -1,4 +1,4 @@
-"""daemon.fusion.joystick_mapping: deadband, gain, and the device-to-world signed permutation."""
+"""adapters.joystick_mapping: deadband, gain, and the device-to-world signed permutation."""
 
 from __future__ import annotations
 
@@ -12,8 +12,12 @@ from hypothesis.extra.numpy import arrays
 from numpy.testing import assert_allclose
 from pydantic import ValidationError
 
-from daemon.config.models import JoystickMappingConfig
-from daemon.fusion.joystick_mapping import apply_deadband, axes_matrix, joystick_velocity_in_world
+from adapters.joystick_mapping import (
+    JoystickMappingConfig,
+    apply_deadband,
+    axes_matrix,
+    joystick_velocity_in_world,
+)
 
 deadbands = st.floats(0.0, 0.49)
 deflections = arrays(np.float64, (3,), elements=st.floats(-1.5, 1.5))

@@ -1,4 +1,4 @@
-"""daemon.link.equations: the paper's Eqs. 3-6 one step at a time, as pure functions."""
+"""daemon.control.equations: the paper's Eqs. 3-6 one step at a time, as pure functions."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from numpy.testing import assert_allclose
 
-from daemon.geometry.rotations import axis_angle_to_matrix, rotation_about_z
-from daemon.link.equations import body_tip_position, dual_link_step, joystick_step, shape_link
+from common.rotations import axis_angle_to_matrix, rotation_about_z
+from daemon.control.equations import body_tip_position, dual_link_step, joystick_step, shape_link
 
 vectors = arrays(np.float64, (3,), elements=st.floats(-2.0, 2.0))
 velocities = arrays(np.float64, (3,), elements=st.floats(-0.5, 0.5))

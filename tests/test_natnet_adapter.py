@@ -28,7 +28,7 @@ from adapters.natnet.packets import (
 )
 from adapters.natnet.transport import multicast_membership
 from adapters.registry import AdapterContext
-from daemon.geometry.rotations import axis_angle_to_matrix, quat_to_matrix
+from common.rotations import axis_angle_to_matrix, quat_to_matrix
 
 VERSIONS = (NatNetVersion(3, 1), NatNetVersion(4, 0), NatNetVersion(4, 1))
 

@@ -6,7 +6,7 @@
   registration (the quaternion normalised in float64), to float64 rounding of the float32 wire
   values for a non-identity ``motive_in_world``; NatNet 3.1 and 4.1.
 - A body-mode trial completes with a simulated operator standing in the Motive volume: its thorax
-  streamed through the fake server (:class:`adapters.natnet.operator_feed.OperatorMotiveFeed`),
+  streamed through the fake server (:class:`apps.motive_feed.OperatorMotiveFeed`),
   watching the daemon's state over Zenoh as a headset wearer would; the daemon starts disarmed,
   is armed by the simulated participant, never stops for the body during the trial and ends the run
   with a controlled stop.
@@ -28,16 +28,16 @@ from helpers_zenoh import hermetic_config, loopback_endpoint, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from adapters.loopback.operator import SimulatedOperator
 from adapters.natnet.client import NatNetBodySource
 from adapters.natnet.config import NatNetConfig
 from adapters.natnet.fake_motive import FakeMotiveServer, FakeRigidBody
 from adapters.natnet.frames import ROTATION_YUP_TO_ZUP, Registration, motive_pose_in_world
-from adapters.natnet.operator_feed import OperatorMotiveFeed, world_pose_to_motive
 from adapters.natnet.packets import NatNetVersion
+from apps.motive_feed import OperatorMotiveFeed, world_pose_to_motive
+from apps.participant.operator import SimulatedOperator
+from common.rotations import quat_normalized, quat_to_matrix
 from daemon.clock import MonotonicClock
 from daemon.config.models import Config
-from daemon.geometry.rotations import quat_normalized, quat_to_matrix
 from daemon.runtime import Daemon
 from protocol.keys import Keys
 from protocol.state import StateMessage, decode_state

@@ -51,7 +51,7 @@ from adapters.natnet.packets import (
     split_packet,
 )
 from adapters.natnet.wire import Writer
-from daemon.geometry.rotations import axis_angle_to_matrix, quat_normalized, quat_to_matrix
+from common.rotations import axis_angle_to_matrix, quat_normalized, quat_to_matrix
 
 V3_1 = NatNetVersion(3, 1)
 V4_0 = NatNetVersion(4, 0)

@@ -1,4 +1,4 @@
-"""daemon.safety.output_limiter: each stage alone, then property tests over command sequences.
+"""daemon.limit.output_limiter: each stage alone, then property tests over command sequences.
 
 The property tests run the real Gen3 and Jaco 2 models: arbitrary raw commands (NaN, infinities, 1e300,
 a signalling NaN, spikes), stop flags and dt values (0, negative, huge, NaN), the joints integrated from
@@ -27,7 +27,10 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose, assert_array_equal
 
 from daemon.config.models import Config
-from daemon.safety.output_limiter import (
+from daemon.control.allowed_space import Box
+from daemon.control.resolved_rate import damped_least_squares
+from daemon.control.robot_model import RobotModel
+from daemon.limit.output_limiter import (
     OutputLimits,
     clamped_dt_s,
     joint_limit_margins_rad,
@@ -37,9 +40,6 @@ from daemon.safety.output_limiter import (
     sanitize_target,
     speed_cap_scale,
 )
-from daemon.safety.workspace import Box
-from daemon.servo.resolved_rate import damped_least_squares
-from daemon.servo.robot_model import RobotModel
 
 SIGNALLING_NAN = struct.unpack("<d", struct.pack("<Q", 0x7FF0000000000001))[0]
 MODEL_NAMES = ("gen3", "jaco2")

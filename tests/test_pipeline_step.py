@@ -10,7 +10,7 @@ Two set-ups:
   velocity through the real input guards) for the cases a person would not produce on demand: a
   still body, a lost body, a long tick, a mode switch at a chosen instant.
 
-The input seam itself (:class:`daemon.fusion.input_frame.LiveInputs`: the guards' acquisition,
+The input seam itself (:class:`daemon.sense.input_frame.LiveInputs`: the guards' acquisition,
 freshness and rest rules) is tested at the end with small scripted sources.
 """
 
@@ -34,15 +34,18 @@ from safety_helpers import (
     scripted_pipeline,
 )
 
-from adapters.base import FloatArray, JoystickSample, PoseSample
+from adapters.base import JoystickSample, PoseSample
+from adapters.joystick_mapping import JoystickMappingConfig
 from adapters.loopback.fake_robot import FakeRobot
+from common.arrays import FloatArray
+from common.rotations import RigidPose, axis_angle_to_matrix, quat_to_matrix
+from common.vocabulary import ControlMode
 from daemon.clock import SimulatedClock
-from daemon.config.models import Config, ControlMode, JoystickMappingConfig
-from daemon.fusion.input_frame import InputFrame, LiveInputs
-from daemon.geometry.rotations import RigidPose, axis_angle_to_matrix, quat_to_matrix
+from daemon.config.models import Config
+from daemon.control.robot_model import RobotModel
 from daemon.pipeline import ControlPipeline
 from daemon.runtime import Daemon
-from daemon.servo.robot_model import RobotModel
+from daemon.sense.input_frame import InputFrame, LiveInputs
 from daemon.task.targets import trial_targets
 from daemon.task.trial import Trial
 from protocol.state import StateMessage, decode_state, encode_state

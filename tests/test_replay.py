@@ -27,7 +27,7 @@ from mcap.reader import make_reader
 from adapters import registry
 from adapters.base import JointFeedback
 from adapters.loopback.fake_robot import FakeRobot
-from daemon.cli import main
+from apps.cli import main
 from daemon.clock import SimulatedClock
 from daemon.config import Config, parse_config
 from daemon.record import read_recording

@@ -1,4 +1,4 @@
-"""daemon.servo.resolved_rate: convergence, speed caps, joint-limit clamping, the pseudo-inverse.
+"""daemon.control.resolved_rate: convergence, speed caps, joint-limit clamping, the pseudo-inverse.
 
 Convergence is checked the way the paper states it ("a null permanent error"): a still target, the
 kinematic model integrated exactly (q += qdot dt), from each model's start pose to every point of
@@ -15,9 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
+from common.rotations import RigidPose, axis_angle_to_matrix, matrix_to_axis_angle
 from daemon.config.models import ControlConfig
-from daemon.geometry.rotations import RigidPose, axis_angle_to_matrix, matrix_to_axis_angle
-from daemon.servo.resolved_rate import (
+from daemon.control.resolved_rate import (
     ServoLimits,
     clamp_at_joint_limits,
     damped_least_squares,
@@ -25,7 +25,7 @@ from daemon.servo.resolved_rate import (
     pose_error_twist,
     resolved_rate,
 )
-from daemon.servo.robot_model import RobotModel
+from daemon.control.robot_model import RobotModel
 from daemon.task.targets import trial_targets
 
 LimitsFactory = Callable[..., ServoLimits]

@@ -1,4 +1,4 @@
-"""daemon.servo.robot_model: forward kinematics, Jacobians and limits of the Gen3 and Jaco 2 models.
+"""daemon.control.robot_model: forward kinematics, Jacobians and limits of the Gen3 and Jaco 2 models.
 
 Reference poses come from Kinova's published descriptions (shared reference ``kinova.md``); the
 Jacobian is checked against finite differences of the forward kinematics (positions for the linear
@@ -17,8 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from daemon.geometry.rotations import matrix_to_axis_angle
-from daemon.servo.robot_model import MODEL_SPECS, RobotModel
+from common.rotations import matrix_to_axis_angle
+from daemon.control.robot_model import MODEL_SPECS, RobotModel
 
 MM = 1e-3
 
@@ -119,7 +119,7 @@ def _circular_q_indices(model: RobotModel) -> list[int]:
 
 
 def _urdf_joints(name: str) -> list[ET.Element]:
-    text = resources.files("daemon.servo").joinpath("models", MODEL_SPECS[name].urdf).read_text()
+    text = resources.files("daemon.control").joinpath("models", MODEL_SPECS[name].urdf).read_text()
     return [joint for joint in ET.fromstring(text).iter("joint") if joint.get("type") != "fixed"]
 
 

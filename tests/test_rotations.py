@@ -1,4 +1,4 @@
-"""daemon.geometry.rotations: quaternion (x, y, z, w) and matrix conventions, axis-angle, rigid poses.
+"""common.rotations: quaternion (x, y, z, w) and matrix conventions, axis-angle, rigid poses.
 
 Known rotations pin the conventions down (R maps child coordinates to parent, Hamilton product);
 property tests cover round trips over random rotations, including the near-180 degree ones that
@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from numpy.testing import assert_allclose
 
-from daemon.geometry.rotations import (
+from common.rotations import (
     RigidPose,
     as_vec3,
     axis_angle_to_matrix,

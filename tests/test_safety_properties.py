@@ -53,12 +53,13 @@ from hypothesis.control import currently_in_test_context
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 from safety_helpers import SettableBodySource, SettableJoystickSource
 
-from adapters.base import FloatArray, JointFeedback, JoystickSample, PoseSample
+from adapters.base import JointFeedback, JoystickSample, PoseSample
 from adapters.loopback.fake_robot import FakeRobot
+from common.arrays import FloatArray
+from common.rotations import quat_multiply
 from daemon.clock import SimulatedClock
 from daemon.commands.queue import CommandReply, CommandRequest
 from daemon.config.models import Config
-from daemon.geometry.rotations import quat_multiply
 from daemon.runtime import Daemon
 from protocol.state import PoseMessage, StateMessage, decode_state, encode_state
 

@@ -28,12 +28,12 @@ import yaml
 from helpers_zenoh import free_port, hermetic_config, wait_until
 from mcap.reader import make_reader
 
-from daemon.cli import main
-from daemon.commands.client import send_command
+from apps.cli import main
+from apps.commands.client import send_command
+from apps.session_cli import _Outputs, _Printer, run
 from daemon.config import load_config
 from daemon.config.session import PAPER_SCHEDULE, SessionConfig
 from daemon.record import read_recording
-from daemon.session.cli import _Outputs, _Printer, run
 from daemon.session.manifest import MANIFEST_NAME, new_manifest, read_manifest, write_manifest
 from protocol.session import SessionMessage, decode_session
 

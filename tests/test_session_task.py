@@ -12,10 +12,10 @@ from safety_helpers import SettableBodySource, SettableJoystickSource
 from adapters.base import JoystickSample
 from adapters.loopback.fake_robot import FakeRobot
 from daemon.config.models import Config
-from daemon.fusion.input_frame import LiveInputs
+from daemon.control.robot_model import RobotModel
 from daemon.pipeline import ControlPipeline
 from daemon.runtime import robot_description
-from daemon.servo.robot_model import RobotModel
+from daemon.sense.input_frame import LiveInputs
 from daemon.session.manifest import Manifest, mark_interrupted, new_manifest
 from daemon.session.session_task import SessionTask, session_task_from_description
 from daemon.task.task import TaskView

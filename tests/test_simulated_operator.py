@@ -1,4 +1,4 @@
-"""adapters.loopback.operator: the simulated participant is repeatable, bounded and human-paced.
+"""apps.participant.operator: the simulated participant is repeatable, bounded and human-paced.
 
 Two kinds of run: the whole loopback daemon (``zenoh.enabled: false``) stepped with explicit times,
 where the operator watches the real state stream; and a scripted display (state messages built
@@ -18,17 +18,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
+from adapters.joystick_mapping import JoystickMappingConfig
+from adapters.loopback.config import SimulatedOperatorConfig
 from adapters.loopback.fake_robot import FakeRobot
-from adapters.loopback.operator import SimulatedOperator
-from adapters.loopback.thorax import Posture, Stance, tip_jacobian, tip_jacobian_numeric
+from apps.participant.operator import SimulatedOperator
+from apps.participant.thorax import Posture, Stance, tip_jacobian, tip_jacobian_numeric
+from common.rotations import RigidPose, matrix_to_axis_angle
+from common.vocabulary import ControlMode, Status
 from daemon.clock import SimulatedClock
-from daemon.config.models import Config, ControlMode, JoystickMappingConfig, SimulatedOperatorConfig
-from daemon.geometry.rotations import RigidPose, matrix_to_axis_angle
+from daemon.config.models import Config
 from daemon.runtime import Daemon
-from protocol.state import SourceMessage, SourcesMessage, StateMessage, Status, TargetMessage
+from protocol.state import SourceMessage, SourcesMessage, StateMessage, TargetMessage
 
 TICK_S = 0.005
-PIVOT_TO_MARKER_M = 0.35  # adapters.loopback.thorax.PIVOT_BELOW_MARKER_M: the lever of a lean
+PIVOT_TO_MARKER_M = 0.35  # apps.participant.thorax.PIVOT_BELOW_MARKER_M: the lever of a lean
 
 
 def _config(mode: ControlMode, **operator: Any) -> Config:

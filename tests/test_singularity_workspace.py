@@ -1,4 +1,4 @@
-"""daemon.safety.singularity and daemon.safety.workspace: each rule alone, then through the whole limiter
+"""daemon.limit.singularity and daemon.limit.workspace: each rule alone, then through the whole limiter
 with the real models (a servo pushing at full speed into a workspace face and into a keep-out box, and out
 of one)."""
 
@@ -13,16 +13,12 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from daemon.config.models import Config
 from daemon.config.safety import BoxConfig
-from daemon.safety.output_limiter import OutputLimits, limit_command
-from daemon.safety.singularity import condition_number, limit_singularity, singularity_scale
-from daemon.safety.workspace import (
-    Box,
-    boundaries_near,
-    clamp_point_to_allowed,
-    limit_boundaries,
-)
-from daemon.servo.resolved_rate import damped_least_squares
-from daemon.servo.robot_model import RobotModel
+from daemon.control.allowed_space import Box, clamp_point_to_allowed
+from daemon.control.resolved_rate import damped_least_squares
+from daemon.control.robot_model import RobotModel
+from daemon.limit.output_limiter import OutputLimits, limit_command
+from daemon.limit.singularity import condition_number, limit_singularity, singularity_scale
+from daemon.limit.workspace import boundaries_near, limit_boundaries
 
 DT_S = 0.005
 UNIT = Box(np.zeros(3), np.ones(3))

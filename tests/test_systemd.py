@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from daemon.output.systemd import SystemdNotifier
+from daemon.report.systemd import SystemdNotifier
 
 SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
 UNIT = SCRIPTS / "bodylink.service"

@@ -1,4 +1,4 @@
-"""daemon.link.virtual_link: the paper's three modes and the re-anchoring rule, as property tests.
+"""daemon.control.virtual_link: the paper's three modes and the re-anchoring rule, as property tests.
 
 Every test runs :class:`VirtualLink` for many steps over a random body trajectory (small random
 increments of rotation and position per step, as a tracked thorax moves between two samples) and
@@ -22,9 +22,10 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from numpy.testing import assert_allclose
 
-from daemon.geometry.rotations import RigidPose, axis_angle_to_matrix, matrix_to_axis_angle
-from daemon.link.equations import shape_link
-from daemon.link.virtual_link import MODES, ControlMode, VirtualLink
+from common.rotations import RigidPose, axis_angle_to_matrix, matrix_to_axis_angle
+from common.vocabulary import MODES, ControlMode
+from daemon.control.equations import shape_link
+from daemon.control.virtual_link import VirtualLink
 
 ROTATION_STEP_RAD = 0.03  # largest rotation increment per axis between two body samples
 POSITION_STEP_M = 0.01  # largest translation increment per axis between two body samples

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from daemon.safety.bounded_call import CallOutcome, call_with_timeout
-from daemon.safety.watchdog import THREAD_NAME, LoopWatchdog
+from daemon.act.bounded_call import CallOutcome, call_with_timeout
+from daemon.decide.watchdog import THREAD_NAME, LoopWatchdog
 
 WAIT_S = 2.0  # bound on every wait for a thread's reaction (they take milliseconds)
 

@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from daemon.config.models import ZenohConfig
-from daemon.output.zenoh_security import (
+from daemon.report.zenoh_security import (
     ZenohAccessControlConfig,
     ZenohSecurityConfig,
     ZenohSecurityError,
@@ -37,7 +37,7 @@ from daemon.output.zenoh_security import (
     is_loopback_endpoint,
     security_entries,
 )
-from daemon.output.zenoh_session import zenoh_config
+from daemon.report.zenoh_session import zenoh_config
 from protocol.keys import COMMANDS, Keys
 
 zenoh = pytest.importorskip("zenoh")
@@ -452,9 +452,9 @@ def test_the_daemon_takes_poses_and_commands_only_from_authenticated_peers(tmp_p
     credentials its poses are used; the operator's CLI with the daemon's own section is answered."""
     import time
 
-    from adapters.hololens.fake_headset import FakeHeadset
+    from apps.commands.client import send_command
+    from apps.fake_headset import FakeHeadset
     from daemon.clock import MonotonicClock
-    from daemon.commands.client import send_command
     from daemon.config.models import Config
     from daemon.runtime import Daemon
 

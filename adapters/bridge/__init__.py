@@ -1,6 +1,6 @@
 """Bridge mode: an input adapter in another process (or on another machine), its samples over Zenoh.
 
-- :mod:`adapters.bridge.publisher`: :func:`~adapters.bridge.publisher.run_bridge`, the bridge
+- :mod:`apps.bridge.publisher`: :func:`~apps.bridge.publisher.run_bridge`, the bridge
   process (``bodylink bridge body|joystick``): it runs the input adapter of its own config and
   publishes each new sample on ``<prefix>/input/<slot>/<name>`` (``protocol.samples``).
 - :mod:`adapters.bridge.subscriber`: the daemon side, ``inputs.body.kind: zenoh`` and

@@ -5,7 +5,7 @@ over Zenoh instead of a local device. Only the daemon side is configured here: w
 (``name``, the last chunk of the key ``<prefix>/input/<slot>/<name>``) and when its silence counts
 as a problem. The device itself is configured in the bridge's own config file.
 
-The models use the shared :class:`adapters.config_base.StrictModel` (``extra="forbid"``, frozen,
+The models use the shared :class:`common.config_base.StrictModel` (``extra="forbid"``, frozen,
 no NaN), not ``daemon.config.models``: that module imports this one for its input unions, and the
 import must not go round in a circle.
 """
@@ -17,7 +17,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from adapters.config_base import StrictModel
+from common.config_base import StrictModel
 
 BRIDGE_NAME_PATTERN = r"^[A-Za-z0-9_\-]{1,64}$"
 """One key chunk: no ``/``, none of Zenoh's wildcard or verbatim characters (``*``, ``$``, ``?``, ``#``)."""

@@ -12,7 +12,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from adapters.config_base import StrictModel
+from common.config_base import StrictModel
 
 
 class TransformConfig(StrictModel):

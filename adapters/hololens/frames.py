@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from daemon.geometry.rotations import Mat3, Quat, RigidPose, Vec3, as_vec3, quat_normalized
+from common.rotations import Mat3, Quat, RigidPose, Vec3, as_vec3, quat_normalized
 from protocol.headset import HeadsetFrame
 
 UNITY_TO_RIGHT_HANDED: Mat3 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])

@@ -12,7 +12,7 @@ from typing import Literal
 
 from pydantic import Field, SecretStr, field_validator, model_validator
 
-from adapters.config_base import StrictModel
+from common.config_base import StrictModel
 
 # Kortex processes high-level commands every 25 ms: a faster stream only queues inside the robot.
 KORTEX_MAX_COMMAND_RATE_HZ = 40.0

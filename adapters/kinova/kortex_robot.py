@@ -38,7 +38,6 @@ from adapters.base import (
     AdapterError,
     AdapterInitError,
     AdapterOperationError,
-    FloatArray,
     JointFeedback,
 )
 from adapters.kinova.config import KortexRobotConfig
@@ -53,6 +52,7 @@ from adapters.kinova.kortex_session import (
     load_kortex_modules,
 )
 from adapters.registry import AdapterContext
+from common.arrays import FloatArray
 
 _log = logging.getLogger(__name__)
 

@@ -31,12 +31,12 @@ import numpy as np
 from adapters.base import (
     AdapterInitError,
     AdapterOperationError,
-    FloatArray,
     JointFeedback,
     RobotDescription,
 )
+from adapters.loopback.config import FakeRobotConfig
 from adapters.registry import AdapterContext
-from daemon.config.models import FakeRobotConfig
+from common.arrays import FloatArray
 
 
 class FakeRobot:

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from adapters.config_base import StrictModel
+from common.config_base import StrictModel
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 

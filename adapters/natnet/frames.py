@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from daemon.geometry.rotations import Mat3, Quat, Vec3, quat_multiply, quat_normalized, quat_to_matrix
+from common.rotations import Mat3, Quat, Vec3, quat_multiply, quat_normalized, quat_to_matrix
 
 #: C: Motive's Y-up axes expressed in the Z-up frame (columns: Motive's x, y, z in Z-up axes).
 ROTATION_YUP_TO_ZUP: Mat3 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])

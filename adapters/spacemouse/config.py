@@ -17,7 +17,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from adapters.config_base import StrictModel
+from common.config_base import StrictModel
 
 
 class SpaceMouseConfig(StrictModel):

@@ -33,7 +33,7 @@ buttons after the next button report; meanwhile a new button state is published 
 trusted deflection and its own old stamp (so a stop press still works while the value ages), and
 health says ``"overrun"`` while the untrusted value is not at rest.
 
-Rest: :func:`daemon.safety.joystick_guard.at_rest` with the mapping's deadband, the guard's own rule:
+Rest: :func:`daemon.sense.joystick_guard.at_rest` with the mapping's deadband, the guard's own rule:
 a value inside the deadband that stops being refreshed is rest, not ``"stuck"``.
 
 Unplug: on Linux hidraw, ``hid_read`` returns -1 once the device is gone, ``easyhid`` raises
@@ -55,6 +55,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from adapters.base import AdapterError, AdapterInitError, AdapterUnavailable, JoystickSample, LatestValue
+from adapters.joystick_mapping import JoystickMappingConfig, at_rest
 from adapters.registry import AdapterContext
 from adapters.spacemouse.config import SpaceMouseConfig
 from adapters.spacemouse.devices import (
@@ -81,8 +82,6 @@ from adapters.spacemouse.interfaces import (
     drain_interface,
     open_interfaces,
 )
-from daemon.config.models import JoystickMappingConfig
-from daemon.safety.joystick_guard import at_rest
 
 __all__ = [
     "ADAPTER",

@@ -11,21 +11,28 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-# Adapter config models import only pydantic: choosing an adapter by name imports no vendor library.
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
-from adapters.config_base import StrictModel
 from adapters.hololens.config import HoloLensConfig
+from adapters.joystick_mapping import JoystickMappingConfig
 from adapters.kinova.config import KortexRobotConfig
+from adapters.loopback.config import (
+    FakeRobotConfig,
+    SimulatedBodyConfig,
+    SimulatedJoystickConfig,
+    SimulatedOperatorConfig,
+)
 from adapters.natnet.config import NatNetConfig
 from adapters.spacemouse.config import SpaceMouseConfig
+from common.config_base import StrictModel
+
+# Adapter config models import only pydantic: choosing an adapter by name imports no vendor library.
+from common.vocabulary import ControlMode
 from daemon.config.record import RecordConfig
 from daemon.config.safety import AgeLimits, SafetyConfig
 from daemon.config.session import BUTTON_LIMIT, SessionConfig
 from daemon.config.zenoh_security import ZenohSecurityConfig, check_exposure
 
-ControlMode = Literal["joystick", "body", "dual"]
 RobotModelName = Literal["gen3", "jaco2"]
-SIGNED_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 
 
 class LoopConfig(StrictModel):
@@ -58,14 +65,6 @@ class ControlConfig(StrictModel):
     )
 
 
-class FakeRobotConfig(StrictModel):
-    """The loopback arm: integrates the commanded joint velocities."""
-
-    kind: Literal["fake"] = "fake"
-    lag_s: float = Field(0.03, ge=0.0, le=1.0, description="first-order lag of the joint velocity loop [s]")
-    latency_s: float = Field(0.01, ge=0.0, le=0.5, description="command transport delay [s]")
-
-
 RobotAdapterConfig = Annotated[FakeRobotConfig | KortexRobotConfig, Field(discriminator="kind")]
 
 
@@ -77,46 +76,12 @@ class RobotConfig(StrictModel):
     adapter: RobotAdapterConfig = Field(default_factory=FakeRobotConfig)
 
 
-class SimulatedBodyConfig(StrictModel):
-    """Body pose from the simulated operator (thorax marker)."""
-
-    kind: Literal["simulated"] = "simulated"
-
-
-class SimulatedJoystickConfig(StrictModel):
-    """Joystick deflection from the simulated operator's hand."""
-
-    kind: Literal["simulated"] = "simulated"
-
-
 BodyInputConfig = Annotated[
     SimulatedBodyConfig | NatNetConfig | HoloLensConfig | ZenohBodyInputConfig, Field(discriminator="kind")
 ]
 JoystickInputConfig = Annotated[
     SimulatedJoystickConfig | SpaceMouseConfig | ZenohJoystickInputConfig, Field(discriminator="kind")
 ]
-
-
-class JoystickMappingConfig(StrictModel):
-    """From device deflection (about -1..1 per axis) to a velocity in W."""
-
-    gain_m_s: float = Field(
-        0.2, gt=0.0, le=0.5, description="speed of the desired point at full deflection [m/s]"
-    )
-    deadband: float = Field(0.08, ge=0.0, lt=0.5, description="deflection below this is zero [fraction]")
-    axes_in_world: tuple[str, str, str] = Field(
-        ("+x", "+y", "+z"), description="world axis of the device's x, y and z, each one of +x -x +y -y +z -z"
-    )
-
-    @field_validator("axes_in_world")
-    @classmethod
-    def _axes_are_a_signed_permutation(cls, axes: tuple[str, str, str]) -> tuple[str, str, str]:
-        for axis in axes:
-            if axis not in SIGNED_AXES:
-                raise ValueError(f"{axis!r} is not one of {' '.join(SIGNED_AXES)}")
-        if len({axis[1] for axis in axes}) != 3:
-            raise ValueError(f"{list(axes)} must name each of x, y and z once")
-        return axes
 
 
 class InputsConfig(StrictModel):
@@ -131,42 +96,6 @@ class InputsConfig(StrictModel):
         default_factory=AgeLimits,
         description="the same for a non-zero joystick value (a joystick at rest may be silent) [s]",
     )
-
-
-class SimulatedOperatorConfig(StrictModel):
-    """The simulated participant of the loopback backend (see adapters/loopback/operator.py)."""
-
-    seed: int = Field(1, ge=0, description="random seed: same seed, same run")
-    thorax_offset_from_effector_m: tuple[float, float, float] = Field(
-        (0.94, 0.25, 0.19), description="thorax marker position minus the effector's start position, in W [m]"
-    )
-    reaction_time_s: tuple[float, float] = Field(
-        (0.25, 0.45), description="range of the delay before reacting to a new target [s]"
-    )
-    visual_delay_s: float = Field(0.1, ge=0.0, le=0.5, description="delay of the visuomotor feedback [s]")
-    body_gain_per_s: float = Field(4.0, gt=0.0, le=20.0, description="how briskly the body corrects [1/s]")
-    body_angular_speed_limit_rad_s: float = Field(0.8, gt=0.0, le=3.0)
-    body_step_speed_limit_m_s: float = Field(0.25, gt=0.0, le=1.0)
-    body_step_range_m: float = Field(0.25, gt=0.0, le=0.6, description="how far the thorax may lean/step [m]")
-    joystick_full_deflection_error_m: float = Field(
-        0.05, gt=0.0, le=0.5, description="error at which the hand pushes the joystick fully [m]"
-    )
-    sway_rad: float = Field(0.003, ge=0.0, le=0.05, description="amplitude of postural sway [rad]")
-    sway_m: float = Field(0.002, ge=0.0, le=0.05, description="amplitude of translational sway [m]")
-    arm_after_s: float | None = Field(
-        0.3,
-        ge=0.0,
-        le=60.0,
-        description="the participant asks to arm this long after start, and again every 0.5 s until "
-        "armed once (never after a stop); null: never",
-    )
-
-    @model_validator(mode="after")
-    def _reaction_range_ordered(self) -> SimulatedOperatorConfig:
-        low, high = self.reaction_time_s
-        if not 0.0 <= low <= high <= 2.0:
-            raise ValueError(f"reaction_time_s {list(self.reaction_time_s)} must be 0 <= low <= high <= 2")
-        return self
 
 
 class TaskConfig(StrictModel):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from adapters.config_base import StrictModel
+from common.config_base import StrictModel
 
 
 class RecordConfig(StrictModel):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pydantic import Field, model_validator
 
-from adapters.config_base import StrictModel
+from common.config_base import StrictModel
 
 Vector3 = tuple[float, float, float]
 
@@ -118,7 +118,7 @@ class SafetyConfig(StrictModel):
     jump_angle_deg: float = Field(
         30.0, gt=0.0, le=180.0, description="... and turn this far; the allowance grows likewise [deg]"
     )
-    # The jump rule (daemon/safety/body_guard.py): a body frame received dt after the previous one may
+    # The jump rule (daemon/sense/body_guard.py): a body frame received dt after the previous one may
     # lie min(jump_position_m + max_body_speed_m_s * dt, jump_position_cap_m) from the last good one,
     # and turn min(jump_angle_deg + max_body_turn_rate_deg_s * dt, jump_angle_cap_deg); dt is on the
     # daemon clock, the sender's frame counter widens nothing. Defaults: a seated trunk or a head moves

@@ -13,7 +13,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from adapters.config_base import StrictModel
+from common.config_base import StrictModel
 
 SessionMode = Literal["joystick", "body", "dual"]
 PAPER_SCHEDULE: tuple[SessionMode, ...] = ("joystick", "body", "dual", "joystick", "body", "dual", "joystick")

@@ -2,7 +2,7 @@
 
 The models and the exposure rule only: listening anywhere but loopback needs user-password
 authentication and access control. Applying them to a session (reading the secret files, building
-Zenoh's access-control rules) is :mod:`daemon.output.zenoh_security`. Imports only pydantic.
+Zenoh's access-control rules) is :mod:`daemon.report.zenoh_security`. Imports only pydantic.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from pydantic import Field, model_validator
 
-from adapters.config_base import StrictModel
+from common.config_base import StrictModel
 
 USERNAME_PATTERN = r"^[A-Za-z0-9_.@\-]+$"  # no ':' (the dictionary's separator), no whitespace
 

@@ -15,8 +15,8 @@ from importlib import metadata, resources
 from typing import Any
 
 from daemon.config.models import Config
+from daemon.control.robot_model import RobotModel
 from daemon.record.channels import RunMessage, numbers
-from daemon.servo.robot_model import RobotModel
 
 _LIBRARIES = ("bodylink", "numpy", "pin", "pydantic", "eclipse-zenoh", "mcap")
 
@@ -66,7 +66,7 @@ def calibration(config: Config) -> dict[str, Any]:
 
 def robot_model(model: RobotModel, start_joint_positions_rad: Any) -> dict[str, Any]:
     """The arm's model as the servo used it (the URDF's SHA-256 names the exact file)."""
-    urdf = resources.files("daemon.servo").joinpath("models", model.spec.urdf).read_bytes()
+    urdf = resources.files("daemon.control").joinpath("models", model.spec.urdf).read_bytes()
     return {
         "name": model.name,
         "urdf": model.spec.urdf,

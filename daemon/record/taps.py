@@ -8,7 +8,7 @@ time. The pipeline's command and report observers feed the same tape. A replay
 (``daemon.replay``) hands a new pipeline those values in the same order.
 
 Adapters' values are noted as the tick used them: ``dropped`` as the non-negative count and
-``last_drop_reason`` as printable text (``daemon.fusion.input_frame`` reads them so), health as
+``last_drop_reason`` as printable text (``daemon.sense.input_frame`` reads them so), health as
 short text; samples as they are (floats exact).
 """
 
@@ -22,7 +22,6 @@ import numpy as np
 
 from adapters.base import JointFeedback, JoystickSample, PoseSample
 from daemon.commands.queue import CommandReply, CommandRequest, Report
-from daemon.fusion.input_frame import adapter_drop_reason, adapter_dropped
 from daemon.record.channels import (
     BODY_TOPIC,
     CHANNELS,
@@ -37,6 +36,7 @@ from daemon.record.channels import (
     numbers,
 )
 from daemon.record.writer import LOGGER, Recorder
+from daemon.sense.input_frame import adapter_drop_reason, adapter_dropped
 from protocol.state import StateMessage
 
 

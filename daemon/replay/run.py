@@ -23,8 +23,9 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from adapters import registry
+from adapters.loopback.config import FakeRobotConfig
 from daemon.clock import SimulatedClock
-from daemon.config.models import Config, FakeRobotConfig
+from daemon.config.models import Config
 from daemon.replay.sources import Cursor, ReplayFakeArm, ReplayRobot, ReplaySource
 from daemon.replay.tape import Tape
 from daemon.runtime import Daemon

@@ -24,9 +24,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from common.vocabulary import ControlMode, Status
 from daemon.config.models import TaskConfig
-from daemon.link.virtual_link import ControlMode
-from daemon.safety.supervisor import Status
 from daemon.task.targets import trial_targets
 from daemon.task.trial import TargetResult, Trial
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from daemon.geometry.rotations import Vec3
+from common.rotations import Vec3
 
 
 @dataclass(frozen=True, slots=True)

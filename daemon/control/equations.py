@@ -1,0 +1,54 @@
+"""The paper's control law for the desired effector point, as pure functions.
+
+Notation (paper, Section "Teleoperation control modes"): W the world frame, E_H the body frame (thorax
+or head marker), E* the desired effector frame. ``rotation_body_in_world`` is R_{W -> E_H}(t) (maps body
+coordinates to W), ``position_body_in_world`` is x_{W -> E_H}(t), ``link_in_body`` is x_{E_H -> E*}(t).
+The integrals of Eqs. 3 and 6 are integrated one control step at a time (explicit Euler, exact for a
+velocity held constant over the step, which is what a zero-order-hold joystick sample is).
+
+Every input is explicit, ``dt_s`` included; nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.rotations import Mat3, Vec3
+
+
+def shape_link(rotation_body_in_world: Mat3, position_body_in_world: Vec3, point_in_world: Vec3) -> Vec3:
+    """The link vector that puts the tip on ``point_in_world`` for this body pose.
+
+    At t0 the paper shapes the link from the effector position (Eq. 4 solved for x_{E_H -> E}(t0)):
+    ``x_H->E(t0) = R_W->H(t0)^T (x_W->E(t0) - x_W->H(t0))``. Re-anchoring uses the same function with the
+    current desired point, so the desired position does not jump.
+
+    Returns:
+        The link in the body frame [m].
+    """
+    return np.asarray(rotation_body_in_world.T @ (point_in_world - position_body_in_world), dtype=np.float64)
+
+
+def body_tip_position(rotation_body_in_world: Mat3, position_body_in_world: Vec3, link_in_body: Vec3) -> Vec3:
+    """Eqs. 4 and 5: ``x*(t) = R_W->H(t) x_H->E*(t) + x_W->H(t)`` [m]."""
+    return np.asarray(rotation_body_in_world @ link_in_body + position_body_in_world, dtype=np.float64)
+
+
+def joystick_step(desired_position_in_world: Vec3, joystick_velocity_in_world: Vec3, dt_s: float) -> Vec3:
+    """Eq. 3, one step: ``x*(t + dt) = x*(t) + v_J dt`` [m], velocity in W [m/s]."""
+    return np.asarray(desired_position_in_world + joystick_velocity_in_world * dt_s, dtype=np.float64)
+
+
+def dual_link_step(
+    link_in_body: Vec3, rotation_body_in_world: Mat3, joystick_velocity_in_world: Vec3, dt_s: float
+) -> Vec3:
+    """Eq. 6, one step: the link grows by the joystick velocity rotated into the body frame.
+
+    ``x_H->E*(t + dt) = x_H->E*(t) + R_H->W(t) v_J dt`` with ``R_H->W = R_W->H^T``.
+
+    Returns:
+        The new link in the body frame [m].
+    """
+    return np.asarray(
+        link_in_body + rotation_body_in_world.T @ joystick_velocity_in_world * dt_s, dtype=np.float64
+    )

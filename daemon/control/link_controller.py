@@ -1,0 +1,112 @@
+"""The control law of one armed tick: virtual link -> allowed desired point -> resolved-rate servo.
+
+:class:`LinkController` owns what the paper's method keeps between ticks (the virtual link, the
+desired orientation held since t0) and runs it only while the daemon is armed; the pipeline around
+it decides when that is and limits whatever it asks for (``daemon.limit``).
+
+- :meth:`anchor` is t0 (Eq. 2): at every arm the desired pose starts at the effector, so arming
+  never makes the arm lurch toward an old point;
+- :meth:`step` advances the link (Eqs. 3-6), clamps the desired point into the workspace box and out
+  of the keep-out boxes (written back into the link, so the joystick does not wind up beyond the
+  boundary), and servos the effector toward it;
+- :meth:`held_output` is what the display shows while not armed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.rotations import Mat3, RigidPose
+from common.vocabulary import ControlMode
+from daemon.config.models import Config
+from daemon.control.allowed_space import AllowedSpace
+from daemon.control.resolved_rate import ServoLimits, resolved_rate
+from daemon.control.virtual_link import LinkOutput, VirtualLink
+from daemon.sense.input_frame import InputFrame
+
+
+class LinkController:
+    """The virtual link and the servo, between arms.
+
+    Args:
+        config: the validated configuration (control gains and caps).
+        servo_limits: the caps of the servo (joint and Cartesian speeds, joint limits).
+        allowed_space: where the desired point may be (workspace minus keep-out boxes, in W).
+    """
+
+    def __init__(self, config: Config, servo_limits: ServoLimits, allowed_space: AllowedSpace) -> None:
+        control = config.control
+        self._gain_per_s = control.gain_per_s
+        self._damping = control.damping
+        self._allowed_space = allowed_space
+        self._servo_limits = servo_limits
+        self.mode: ControlMode = control.mode
+        self._link: VirtualLink | None = None
+        self._desired_rotation_in_world: Mat3 | None = None
+
+    def anchor(self, effector_pose_in_world: RigidPose) -> None:
+        """t0: the desired pose starts at the effector, orientation held from here on (Eq. 2)."""
+        self._link = VirtualLink(self.mode, effector_pose_in_world.position)
+        self._desired_rotation_in_world = effector_pose_in_world.rotation.copy()
+
+    def set_mode(self, mode: ControlMode) -> None:
+        """Switch mode; the link re-anchors at the desired point (no jump)."""
+        self.mode = mode
+        if self._link is not None:
+            self._link.set_mode(mode)
+
+    def reattach(self) -> None:
+        """Re-shape the link at the next step (a new t0), keeping the desired point."""
+        if self._link is not None:
+            self._link.reattach()
+
+    def step(
+        self,
+        frame: InputFrame,
+        effector_pose_in_world: RigidPose,
+        jacobian: np.ndarray,
+        joint_positions_rad: np.ndarray,
+        dt_s: float,
+        reasons: list[str],
+    ) -> tuple[LinkOutput, np.ndarray]:
+        """One armed tick: the link's output and the servo's raw joint velocities [rad/s].
+
+        Reasons that act (``link_holding``, ``target_workspace:z_max``, ``speed_limited``) are
+        appended to ``reasons``.
+        """
+        link, rotation = self._link, self._desired_rotation_in_world
+        if link is None or rotation is None:
+            raise RuntimeError("LinkController.step before anchor(): arm first")
+        link_output = link.step(frame.body_pose_in_world, frame.joystick_velocity_in_world, dt_s)
+        if link_output.holding:
+            reasons.append("link_holding")
+        desired, clamp_reasons = self._allowed_space.clamp(link_output.desired_position_in_world)
+        if clamp_reasons:
+            reasons.extend(f"target_{reason}" for reason in clamp_reasons)
+            link.limit_desired(desired, frame.body_pose_in_world)
+            link_output = LinkOutput(
+                desired, link_output.link_in_body, link_output.joystick_velocity_in_world, link_output.holding
+            )
+        servo = resolved_rate(
+            effector_pose_in_world,
+            jacobian,
+            link_output.desired_position_in_world,
+            rotation,
+            self._gain_per_s,
+            self._damping,
+            self._servo_limits,
+            joint_positions_rad,
+        )
+        if servo.scale < 1.0:
+            reasons.append("speed_limited")
+        return link_output, servo.joint_velocities_rad_s
+
+    def held_output(self, effector_position_in_world: np.ndarray, stopping: bool) -> LinkOutput:
+        """Not armed. While stopping, the desired point shown is where the link was left; once
+        stopped, it is the effector, where the next arm anchors the link (Eq. 2): no jump then."""
+        zero = np.zeros(3)
+        link = self._link
+        if link is None or not stopping:
+            link_in_body = zero if link is None else link.link_in_body
+            return LinkOutput(effector_position_in_world.copy(), link_in_body, zero, holding=True)
+        return LinkOutput(link.desired_position_in_world, link.link_in_body, zero, holding=True)

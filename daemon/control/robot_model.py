@@ -1,0 +1,116 @@
+"""Kinematic models of the supported arms, on Pinocchio.
+
+The URDFs in ``models/`` are the project's own, written from Kinova's published joint tables (see
+``shared/reference/kinova.md``). Pinocchio turns a URDF ``continuous`` joint into a unit-circle
+joint with two configuration coefficients (cos, sin) and one velocity, so configurations are always
+built from joint angles through :meth:`RobotModel.configuration`, never by copying angles into q.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from common.arrays import FloatArray
+from common.rotations import RigidPose
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """What the daemon needs to know about one arm beside its URDF."""
+
+    urdf: str
+    effector_frame: str
+    start_joint_positions_deg: tuple[float, ...]
+
+
+MODEL_SPECS: dict[str, ModelSpec] = {
+    # Near Kinova "Home" (0, 15, 180, -130, 0, 55, 90) but with the elbow opened and the shoulder
+    # forward: from Home itself, targets 13 cm toward the base put joint_4 on its limit with the
+    # orientation held. From here the whole 15 cm task sphere is reachable (tests check it).
+    "gen3": ModelSpec("gen3.urdf", "end_effector_link", (0.0, 30.0, 180.0, -115.0, 0.0, 55.0, 90.0)),
+    # A usable start pose in front of the base (all-zero angles are outside the Jaco's limits).
+    "jaco2": ModelSpec("jaco2.urdf", "end_effector", (275.0, 167.5, 57.5, 240.0, 82.5, 75.0)),
+}
+
+
+class RobotModel:
+    """Forward kinematics and Jacobians of one arm's effector frame.
+
+    Args:
+        name: ``gen3`` or ``jaco2``.
+    """
+
+    def __init__(self, name: str) -> None:
+        if name not in MODEL_SPECS:
+            raise ValueError(f"unknown robot model {name!r}; known: {', '.join(MODEL_SPECS)}")
+        self.name = name
+        self.spec = MODEL_SPECS[name]
+        urdf_path = resources.files("daemon.control").joinpath("models", self.spec.urdf)
+        with resources.as_file(urdf_path) as path:
+            self._model = pin.buildModelFromUrdf(str(path))
+        self._data = self._model.createData()
+        self._frame_id = self._model.getFrameId(self.spec.effector_frame)
+        joints = list(self._model.joints)[1:]
+        self.joint_count = len(joints)
+        self._idx_q = [int(j.idx_q) for j in joints]
+        self._circular = np.array([int(j.nq) == 2 for j in joints])
+        self.velocity_limits_rad_s = np.asarray(self._model.velocityLimit, dtype=np.float64).copy()
+        lower = np.full(self.joint_count, -np.inf)
+        upper = np.full(self.joint_count, np.inf)
+        for i, (idx, circular) in enumerate(zip(self._idx_q, self._circular, strict=True)):
+            if not circular:
+                lower[i] = self._model.lowerPositionLimit[idx]
+                upper[i] = self._model.upperPositionLimit[idx]
+        self.lower_limits_rad = lower
+        self.upper_limits_rad = upper
+
+    @property
+    def continuous_joints(self) -> NDArray[np.bool_]:
+        """True for each joint without position limits (a URDF continuous joint)."""
+        return self._circular.copy()
+
+    @property
+    def start_joint_positions_rad(self) -> FloatArray:
+        return np.deg2rad(np.array(self.spec.start_joint_positions_deg, dtype=np.float64))
+
+    def configuration(self, joint_positions_rad: FloatArray) -> FloatArray:
+        """Pinocchio configuration q (nq) of joint angles [rad], joint_1 first."""
+        angles = np.asarray(joint_positions_rad, dtype=np.float64)
+        if angles.shape != (self.joint_count,):
+            raise ValueError(f"{self.name} has {self.joint_count} joints, got {angles.shape}")
+        q = np.zeros(self._model.nq)
+        for angle, idx, circular in zip(angles, self._idx_q, self._circular, strict=True):
+            if circular:
+                q[idx] = np.cos(angle)
+                q[idx + 1] = np.sin(angle)
+            else:
+                q[idx] = angle
+        return q
+
+    def effector_pose(self, joint_positions_rad: FloatArray) -> RigidPose:
+        """Pose of the effector frame in the robot base frame."""
+        q = self.configuration(joint_positions_rad)
+        pin.framesForwardKinematics(self._model, self._data, q)
+        placement = self._data.oMf[self._frame_id]
+        return RigidPose(np.array(placement.translation), np.array(placement.rotation))
+
+    def effector_pose_and_jacobian(self, joint_positions_rad: FloatArray) -> tuple[RigidPose, FloatArray]:
+        """Effector pose and its 6 x n Jacobian, world-aligned at the effector origin.
+
+        Rows 0-2 map joint velocities [rad/s] to the effector's linear velocity in the base frame
+        [m/s]; rows 3-5 to its angular velocity in the base frame [rad/s].
+        """
+        q = self.configuration(joint_positions_rad)
+        pin.computeJointJacobians(self._model, self._data, q)
+        pin.updateFramePlacements(self._model, self._data)
+        jacobian = pin.getFrameJacobian(
+            self._model, self._data, self._frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        placement = self._data.oMf[self._frame_id]
+        pose = RigidPose(np.array(placement.translation), np.array(placement.rotation))
+        return pose, np.array(jacobian)

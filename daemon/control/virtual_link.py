@@ -1,0 +1,138 @@
+"""The virtual link between the body frame E_H and the desired effector point E*, in three modes.
+
+:class:`VirtualLink` keeps the little state the paper's equations need (the desired point and the
+link vector) and applies :mod:`daemon.control.equations` once per control step. It also owns the
+re-anchoring rule: whenever the link is (re)attached, by an explicit re-attach, a mode switch or the
+return of a lost body pose, it is reshaped at that instant from the *current desired point*, so the
+desired point never jumps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.rotations import RigidPose, Vec3
+from common.vocabulary import ControlMode
+from daemon.control.equations import body_tip_position, dual_link_step, joystick_step, shape_link
+
+
+@dataclass(frozen=True, slots=True)
+class LinkOutput:
+    """The result of one step.
+
+    Attributes:
+        desired_position_in_world: x_{W -> E*}(t) [m].
+        link_in_body: x_{E_H -> E*}(t) [m] (in joystick mode: the vector the display draws from the
+            body to the desired point; it plays no part in the control law there).
+        joystick_velocity_in_world: the joystick velocity actually applied this step [m/s] (zero
+            when the mode ignores the joystick or the link is holding).
+        holding: True when the mode needs a body pose and has none: the desired point stays put.
+    """
+
+    desired_position_in_world: Vec3
+    link_in_body: Vec3
+    joystick_velocity_in_world: Vec3
+    holding: bool
+
+
+class VirtualLink:
+    """Desired effector point from the body pose and the joystick (paper Eqs. 2-6).
+
+    Args:
+        mode: the initial mode.
+        start_position_in_world: x_{W -> E_R}(t0), the effector position at start [m].
+    """
+
+    def __init__(self, mode: ControlMode, start_position_in_world: Vec3) -> None:
+        self._mode: ControlMode = mode
+        self._desired_position_in_world = np.array(start_position_in_world, dtype=np.float64)
+        self._link_in_body = np.zeros(3)
+        self._anchored = False
+
+    @property
+    def mode(self) -> ControlMode:
+        return self._mode
+
+    @property
+    def desired_position_in_world(self) -> Vec3:
+        return self._desired_position_in_world.copy()
+
+    @property
+    def link_in_body(self) -> Vec3:
+        return self._link_in_body.copy()
+
+    def limit_desired(self, desired_position_in_world: Vec3, body_pose_in_world: RigidPose | None) -> None:
+        """The safety layer clamped the desired point (workspace, keep-out): make it the link's own,
+        so that the joystick's integration does not wind up beyond the boundary.
+
+        In body mode the point is a pure function of the body pose and is not written back: when the
+        body turns back, the point comes back inside by itself.
+        """
+        if self._mode == "body":
+            return
+        self._desired_position_in_world = np.array(desired_position_in_world, dtype=np.float64)
+        if self._mode == "dual" and body_pose_in_world is not None and self._anchored:
+            self._link_in_body = shape_link(
+                body_pose_in_world.rotation, body_pose_in_world.position, self._desired_position_in_world
+            )
+
+    def reattach(self) -> None:
+        """Reshape the link at the next step (new t0), keeping the desired point where it is."""
+        self._anchored = False
+
+    def set_mode(self, mode: ControlMode) -> None:
+        """Switch mode; the link is re-anchored so the desired point does not jump."""
+        if mode != self._mode:
+            self._mode = mode
+            self.reattach()
+
+    def step(
+        self, body_pose_in_world: RigidPose | None, joystick_velocity_in_world: Vec3, dt_s: float
+    ) -> LinkOutput:
+        """Advance by one control step of ``dt_s`` [s].
+
+        Args:
+            body_pose_in_world: T_{W -> E_H}(t), or None when no fresh body pose is available.
+            joystick_velocity_in_world: the joystick velocity in W for this step [m/s].
+            dt_s: the step [s].
+        """
+        zero = np.zeros(3)
+        if self._mode == "joystick":
+            self._desired_position_in_world = joystick_step(
+                self._desired_position_in_world, joystick_velocity_in_world, dt_s
+            )
+            if body_pose_in_world is not None:
+                self._link_in_body = shape_link(
+                    body_pose_in_world.rotation, body_pose_in_world.position, self._desired_position_in_world
+                )
+            # Leaving joystick mode must re-anchor from wherever the joystick took the point.
+            self._anchored = False
+            return self._output(joystick_velocity_in_world, holding=False)
+
+        if body_pose_in_world is None:
+            # No body pose: hold the desired point, and re-anchor when the body comes back.
+            self._anchored = False
+            return self._output(zero, holding=True)
+
+        rotation, position = body_pose_in_world.rotation, body_pose_in_world.position
+        if not self._anchored:
+            self._link_in_body = shape_link(rotation, position, self._desired_position_in_world)
+            self._anchored = True
+        applied = zero
+        if self._mode == "dual":
+            self._link_in_body = dual_link_step(
+                self._link_in_body, rotation, joystick_velocity_in_world, dt_s
+            )
+            applied = np.asarray(joystick_velocity_in_world, dtype=np.float64)
+        self._desired_position_in_world = body_tip_position(rotation, position, self._link_in_body)
+        return self._output(applied, holding=False)
+
+    def _output(self, applied_velocity: Vec3, holding: bool) -> LinkOutput:
+        return LinkOutput(
+            desired_position_in_world=self._desired_position_in_world.copy(),
+            link_in_body=self._link_in_body.copy(),
+            joystick_velocity_in_world=np.array(applied_velocity, dtype=np.float64),
+            holding=holding,
+        )

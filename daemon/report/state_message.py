@@ -1,0 +1,122 @@
+"""Builds the ``bodylink/state`` message of one tick from the pipeline's numbers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.vocabulary import ControlMode, Status
+from daemon.control.virtual_link import LinkOutput
+from daemon.sense.input_frame import InputFrame
+from protocol.state import (
+    SCHEMA_VERSION,
+    PoseMessage,
+    SourceMessage,
+    SourcesMessage,
+    StateMessage,
+    TargetMessage,
+)
+
+
+def vec3(values: np.ndarray) -> tuple[float, float, float]:
+    return (float(values[0]), float(values[1]), float(values[2]))
+
+
+def _shown(values: np.ndarray, reasons: list[str], name: str) -> tuple[float, ...]:
+    """A vector for the wire: JSON has no NaN, and a message a client cannot decode is lost to it;
+    a non-finite value (which never reached the robot) is shown as zero and named in the reasons."""
+    array = np.asarray(values, dtype=np.float64)
+    if np.all(np.isfinite(array)):
+        return tuple(float(v) for v in array)
+    reasons.append(f"display_non_finite:{name}")
+    return tuple(float(v) if np.isfinite(v) else 0.0 for v in array)
+
+
+def _shown3(values: np.ndarray, reasons: list[str], name: str) -> tuple[float, float, float]:
+    x, y, z = _shown(values, reasons, name)
+    return (x, y, z)
+
+
+@dataclass(frozen=True, slots=True)
+class TickSummary:
+    """The safety layer's part of a tick (status, reasons, the last stop's reason)."""
+
+    status: Status
+    reasons: tuple[str, ...]
+    stop_reason: str | None
+    condition_number: float
+
+
+def _sources(frame: InputFrame) -> SourcesMessage:
+    body, joystick = frame.body, frame.joystick
+    return SourcesMessage.model_construct(
+        body=SourceMessage.model_construct(
+            state=frame.body_state,  # usable now: never "fresh" while the adapter reports a problem
+            age_s=body.age_s,
+            frame_number=body.frame_number,
+            dropped=int(sum(body.dropped.values())) + frame.body_adapter_dropped,
+            health=frame.body_health,
+            last_drop_reason=frame.body_last_drop_reason,
+        ),
+        joystick=SourceMessage.model_construct(
+            state=joystick.state,
+            age_s=joystick.age_s,
+            frame_number=None,
+            dropped=int(sum(joystick.dropped.values())) + frame.joystick_adapter_dropped,
+            health=joystick.health,
+            last_drop_reason=frame.joystick_last_drop_reason,
+        ),
+    )
+
+
+def build_state(
+    now_s: float,
+    seq: int,
+    mode: ControlMode,
+    summary: TickSummary,
+    frame: InputFrame,
+    link_output: LinkOutput,
+    effector_position: np.ndarray,
+    joint_positions: np.ndarray,
+    command: np.ndarray,
+    target: TargetMessage | None,
+) -> StateMessage:
+    """The state message of one tick (every number was checked finite upstream)."""
+    body_sample = frame.body_sample
+    body = None
+    if body_sample is not None and frame.body_pose_in_world is not None:
+        q = body_sample.quat_xyzw
+        body = PoseMessage.model_construct(
+            position=vec3(body_sample.position_in_world),
+            quat_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+        )
+    # A singular Jacobian has an infinite condition number, which JSON cannot carry: cap it.
+    condition = min(summary.condition_number, 1e12) if not np.isnan(summary.condition_number) else 1e12
+    reasons = list(summary.reasons)
+    link = _shown3(link_output.link_in_body, reasons, "link_in_body")
+    joystick = _shown3(link_output.joystick_velocity_in_world, reasons, "joystick_velocity_in_world")
+    desired = _shown3(link_output.desired_position_in_world, reasons, "desired_position_in_world")
+    effector = _shown3(effector_position, reasons, "effector_position_in_world")
+    joints = _shown(joint_positions, reasons, "joint_positions")
+    sent = _shown(command, reasons, "joint_velocity_command")
+    # model_construct: every field is built here from checked numbers; validation would only cost time.
+    return StateMessage.model_construct(
+        schema_version=SCHEMA_VERSION,
+        t=now_s,
+        seq=seq,
+        mode=mode,
+        status=summary.status,
+        reasons=tuple(reasons),
+        stop_reason=summary.stop_reason,
+        sources=_sources(frame),
+        condition_number=float(condition),
+        body_pose_in_world=body,
+        link_in_body=link,
+        joystick_velocity_in_world=joystick,
+        desired_position_in_world=desired,
+        effector_position_in_world=effector,
+        joint_positions=joints,
+        joint_velocity_command=sent,
+        target=target,
+    )

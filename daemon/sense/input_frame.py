@@ -1,0 +1,259 @@
+"""One consistent snapshot of every input per tick: the seam through which all inputs reach the loop.
+
+:class:`LiveInputs` reads the configured sources once per tick and passes each through its guard
+(``daemon.sense.input_guard``: validation, sign continuity, jump rejection, re-acquisition, and
+freshness with ages on the daemon clock, from receipt). A recording can stand in for it: anything
+with a ``read(now_s) -> InputFrame`` method (and the two ``require_*`` hooks) will do.
+
+A body source that reports itself unhealthy (its ``health()`` is not None: occluded, missing,
+stale, re-localised, ...) ages like a silent one, whatever adapter it is: a sample read while the
+report stands is consumed unused, so the last *healthy* sample's age decides the stop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+
+from adapters.base import BodyPoseSource, JoystickSource, PoseSample
+from adapters.joystick_mapping import JoystickMappingConfig, joystick_velocity_in_world
+from common.rotations import RigidPose, Vec3
+from daemon.config.safety import AgeLimits, SafetyConfig
+from daemon.sense.input_guard import (
+    BodyGuardResult,
+    BodySampleGuard,
+    BodyState,
+    JoystickGuardResult,
+    JoystickSampleGuard,
+)
+
+_JOYSTICK_REASONS = {"decelerate": "joystick_stale", "zero": "joystick_stale", "lost": "joystick_lost"}
+_HEALTH_TEXT_LIMIT = 64  # a health report is a short word
+_DROP_REASON_LIMIT = 120  # a drop reason may name the field and the problem
+
+BodySourceState = BodyState | Literal["unhealthy"]
+"""What the body source is worth now (:attr:`InputFrame.body_state`): the guard's states, and
+``unhealthy`` for a source whose adapter reports a problem while its last good sample is still young."""
+
+
+@dataclass(frozen=True, slots=True)
+class InputFrame:
+    """What the control law may use this tick.
+
+    Attributes:
+        t_s: daemon time of the snapshot [s].
+        body: the body guard's verdict (state, age, frame number, counters).
+        joystick: the joystick guard's verdict.
+        body_pose_in_world: T_{W -> E_H}, None unless the body source is fresh or decelerating.
+        joystick_velocity_in_world: v_J in W after deadband and gain [m/s] (zero unless usable).
+        body_health: the body adapter's own problem report (``relocalized``, ...), None if none.
+        body_adapter_dropped / joystick_adapter_dropped: messages the adapters themselves dropped so
+            far (malformed packets and payloads), beside the guards' own rejections.
+        body_last_drop_reason / joystick_last_drop_reason: why the source's most recent dropped
+            message was dropped (see :class:`LastDropReason`), None while nothing was dropped.
+    """
+
+    t_s: float
+    body: BodyGuardResult
+    joystick: JoystickGuardResult
+    body_pose_in_world: RigidPose | None
+    joystick_velocity_in_world: Vec3
+    body_health: str | None = None
+    body_adapter_dropped: int = 0
+    joystick_adapter_dropped: int = 0
+    body_last_drop_reason: str | None = None
+    joystick_last_drop_reason: str | None = None
+
+    @property
+    def body_sample(self) -> PoseSample | None:
+        return self.body.sample
+
+    @property
+    def body_state(self) -> BodySourceState:
+        """The body source's state as usable now (what the state message shows): the guard's state,
+        except that while the adapter reports a problem the source is never ``fresh`` or
+        ``decelerate`` (its pose is not used) but ``unhealthy``, until its age makes it ``zero`` or
+        ``lost``. The timing of a stop stays the guard's, by age (``daemon.decide.gate``)."""
+        state = self.body.state
+        if self.body_health is not None and state in ("fresh", "decelerate"):
+            return "unhealthy"
+        return state
+
+    @property
+    def buttons(self) -> tuple[bool, ...]:
+        return self.joystick.buttons
+
+    @property
+    def body_problem(self) -> str | None:
+        """Why the body source is not fully usable now: the adapter's own report (``body_occluded``)
+        or the guard's verdict (``body_stale``, ``body_lost``, ``body_acquiring``, ``body_missing``);
+        None while it is fresh and healthy."""
+        if self.body_health is not None:
+            return f"body_{self.body_health}"
+        state = self.body.state
+        if state == "fresh":
+            return None
+        return "body_stale" if state in ("decelerate", "zero") else f"body_{state}"
+
+    @property
+    def reasons(self) -> tuple[str, ...]:
+        """Machine-readable reasons why an input is not usable now (``body_stale``, ...)."""
+        reasons: list[str] = []
+        if self.body_problem is not None:
+            reasons.append(self.body_problem)
+        joystick = self.joystick
+        if joystick.state == "unhealthy":
+            reasons.append(f"joystick_{joystick.health}")
+        elif joystick.state in _JOYSTICK_REASONS:
+            reasons.append(_JOYSTICK_REASONS[joystick.state])
+        elif joystick.needs_rest and not joystick.raw_at_rest:
+            reasons.append("joystick_needs_rest")
+        return tuple(reasons)
+
+
+class InputReader(Protocol):
+    """The seam: live sources, or a recording replayed."""
+
+    def read(self, now_s: float) -> InputFrame: ...
+
+    def require_joystick_rest(self) -> None:
+        """Joystick motion counts again only after the device has been at rest (after a stop)."""
+        ...
+
+    def forget_body(self) -> None:
+        """The body source must be re-acquired before it is used again (after tracking loss)."""
+        ...
+
+    def set_joystick_gain_m_s(self, gain_m_s: float) -> None:
+        """The joystick's gain [m/s at full deflection] from the next read on (a session's choice)."""
+        ...
+
+
+def _health_text(health: object, limit: int = _HEALTH_TEXT_LIMIT) -> str | None:
+    """An adapter's health report (or drop reason) as short printable text for the state message
+    (never trusted to be one: a report that could not be encoded would cost the state)."""
+    if health is None:
+        return None
+    text = "".join(c if c.isprintable() and c.isascii() else "?" for c in str(health))
+    return text[:limit] or "unknown"
+
+
+def adapter_dropped(source: object) -> int:
+    """The adapter's own drop counter (``dropped``), 0 for an adapter without one."""
+    try:
+        return max(0, int(getattr(source, "dropped", 0)))
+    except (TypeError, ValueError):
+        return 0
+
+
+def adapter_drop_reason(source: object) -> str:
+    """The adapter's ``last_drop_reason`` as printable text; ``unknown`` if it gives none."""
+    try:
+        reason = getattr(source, "last_drop_reason", None)
+        return _health_text(reason, _DROP_REASON_LIMIT) or "unknown"
+    except Exception:  # a property that raises: the drop still counts, its reason is unknown
+        return "unknown"
+
+
+class LastDropReason:
+    """The most recent reason one source's message was dropped, by its adapter or by its guard.
+
+    Whichever counted a drop more recently wins, judged once per tick by the counters: the
+    adapter's ``last_drop_reason`` when its ``dropped`` counter grew, the guard's reason
+    (``jump``, ``non_finite``, ...) when that reason's count grew; the guard's if both grew in the
+    same tick. It stays until a later drop replaces it (an accepted sample does not clear it).
+    """
+
+    def __init__(self) -> None:
+        self._adapter_count = 0
+        self._guard_counts: dict[str, int] = {}
+        self.reason: str | None = None
+
+    def update(self, source: object, adapter_count: int, guard_dropped: Mapping[str, int]) -> str | None:
+        """Note this tick's counters (``adapter_count``: the adapter's ``dropped``); return the most
+        recent reason (None while nothing was dropped)."""
+        if adapter_count > self._adapter_count:
+            self.reason = adapter_drop_reason(source)
+        self._adapter_count = adapter_count
+        for key, count in guard_dropped.items():
+            if count > self._guard_counts.get(key, 0):
+                self.reason = key
+                self._guard_counts[key] = count
+        return self.reason
+
+
+class LiveInputs:
+    """Reads the live body and joystick sources once per tick, through their guards.
+
+    Args:
+        body: the body pose source.
+        joystick: the joystick source.
+        mapping: deflection to world velocity.
+        body_age_limits / joystick_age_limits: the sources' age limits [s].
+        safety: validation thresholds (quaternion tolerance, jumps, re-acquisition).
+    """
+
+    def __init__(
+        self,
+        body: BodyPoseSource,
+        joystick: JoystickSource,
+        mapping: JoystickMappingConfig,
+        body_age_limits: AgeLimits,
+        joystick_age_limits: AgeLimits,
+        safety: SafetyConfig,
+    ) -> None:
+        self.body = body
+        self.joystick = joystick
+        self.mapping = mapping
+        self.body_guard = BodySampleGuard(safety, body_age_limits)
+        self.joystick_guard = JoystickSampleGuard(safety, joystick_age_limits, mapping.deadband)
+        self._body_drops = LastDropReason()
+        self._joystick_drops = LastDropReason()
+
+    def require_joystick_rest(self) -> None:
+        self.joystick_guard.require_rest()
+
+    def forget_body(self) -> None:
+        self.body_guard.reset()
+
+    def set_joystick_gain_m_s(self, gain_m_s: float) -> None:
+        self.mapping = self.mapping.model_copy(update={"gain_m_s": float(gain_m_s)})
+
+    def read(self, now_s: float) -> InputFrame:
+        # While the adapter reports a problem (occluded, missing, stale, re-localised, ...) a sample
+        # read never reaches the guard as a new one: the age of the last healthy sample grows, as if
+        # the source were silent, and the safety gate stops by that age (or at once for a problem
+        # that makes the poses wrong). A stop latches, and re-arming re-acquires the source.
+        # latest() before health(): a flagged sample that arrives between the two reads is not in
+        # hand, and the flag read after it can only hold back the older one; read the other way
+        # round, an older "healthy" would let the flagged sample in.
+        body_sample = self.body.latest(now_s)
+        body_health = _health_text(self.body.health(now_s))
+        body = self.body_guard.update(body_sample, now_s, source_healthy=body_health is None)
+        body_pose: RigidPose | None = None
+        if body.sample is not None and body_health is None:
+            body_pose = RigidPose.from_position_quat(body.sample.position_in_world, body.sample.quat_xyzw)
+
+        joystick = self.joystick_guard.update(self.joystick.latest(now_s), self.joystick.health(now_s), now_s)
+        velocity = (
+            joystick_velocity_in_world(joystick.deflection, self.mapping)
+            if np.any(joystick.deflection)
+            else np.zeros(3)
+        )
+        body_adapter_dropped = adapter_dropped(self.body)
+        joystick_adapter_dropped = adapter_dropped(self.joystick)
+        return InputFrame(
+            now_s,
+            body,
+            joystick,
+            body_pose,
+            velocity,
+            body_health,
+            body_adapter_dropped,
+            joystick_adapter_dropped,
+            self._body_drops.update(self.body, body_adapter_dropped, body.dropped),
+            self._joystick_drops.update(self.joystick, joystick_adapter_dropped, joystick.dropped),
+        )

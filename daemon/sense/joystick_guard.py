@@ -1,0 +1,189 @@
+"""The joystick guard: validation, freshness and the rest gate of joystick samples.
+
+Pure and clock-injected like the body guard. A joystick at rest is silent (a SpaceMouse reports only
+changes), so a value at rest never goes stale; a non-zero value that is not refreshed does, and so
+does an unplugged device mid-motion. After any of those, after :meth:`JoystickSampleGuard.require_rest`
+(the pipeline calls it on arm and on every stop) and at start, motion resumes only from rest: the
+usable deflection stays zero until the device has been seen at rest (safety catalogue, mode 6).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Literal
+
+import numpy as np
+
+from adapters.base import JoystickSample
+from adapters.joystick_mapping import at_rest
+from common.arrays import FloatArray
+from daemon.config.safety import AgeLimits, SafetyConfig
+from daemon.sense.body_guard import (
+    FUTURE_TOLERANCE_S,
+    SampleRejected,
+    freshness,
+    frozen,
+    real_number,
+    real_vector,
+)
+
+JoystickState = Literal["missing", "at_rest", "fresh", "decelerate", "zero", "lost", "unhealthy"]
+
+JOYSTICK_DROP_REASONS = ("non_finite", "out_of_range", "future_stamp", "out_of_order", "invalid")
+"""Keys of :attr:`JoystickGuardResult.dropped` (all present from the start, at 0)."""
+
+MAX_BUTTONS = 64
+"""More buttons than this is a malformed sample (no 3D mouse has that many)."""
+_HEALTH_TEXT_LIMIT = 64  # a reason is a short word; bound what reaches the status message
+_STALE_STATES = frozenset({"decelerate", "zero", "lost", "unhealthy"})
+
+
+@dataclass(frozen=True, slots=True)
+class JoystickGuardResult:
+    """The joystick guard's verdict for one tick.
+
+    Attributes:
+        deflection: the usable deflection per device axis, shape (3,), read-only: the last valid
+            sample's value when ``state`` is ``fresh`` and ``needs_rest`` is false, else zeros.
+        raw_at_rest: the last valid sample is at rest (True while there is none: a silent device).
+        state: ``missing`` (no valid sample yet), ``at_rest`` (at rest, however old),
+            ``fresh`` / ``decelerate`` / ``zero`` / ``lost`` (a non-zero value by age),
+            ``unhealthy`` (the adapter reports a problem, see ``health``).
+        needs_rest: motion is gated until the device is seen at rest.
+        health: the adapter's reason (``"unplugged"``), None while it works.
+        buttons: button states of the last valid sample, () if none.
+        dropped: cumulative count of dropped samples per reason (:data:`JOYSTICK_DROP_REASONS`).
+        age_s: age of the last valid sample at this tick [s], None without one.
+    """
+
+    deflection: FloatArray
+    raw_at_rest: bool
+    state: JoystickState
+    needs_rest: bool
+    health: str | None
+    buttons: tuple[bool, ...]
+    dropped: Mapping[str, int]
+    age_s: float | None
+
+
+
+def _buttons(values: object) -> tuple[bool, ...]:
+    if not isinstance(values, Sequence) or isinstance(values, str | bytes) or len(values) > MAX_BUTTONS:
+        raise SampleRejected("invalid")
+    pressed: list[bool] = []
+    for value in values:
+        # A bool, or the 0 / 1 a HID report gives; anything else means a garbled report.
+        if isinstance(value, bool | np.bool_) or (isinstance(value, numbers.Integral) and value in (0, 1)):
+            pressed.append(bool(value))
+        else:
+            raise SampleRejected("invalid")
+    return tuple(pressed)
+
+
+class JoystickSampleGuard:
+    """Validation, freshness and the rest gate of joystick samples.
+
+    Args:
+        safety: ``joystick_limit``, the largest accepted |deflection| per axis [full scale].
+        age_limits: the joystick's age limits for a non-zero value [s].
+        deadband: every axis at most this far from zero is "at rest" [full scale]; ``<=`` so that a
+            zero deadband still has a rest (exact zero), like the mapping's deadband.
+    """
+
+    def __init__(self, safety: SafetyConfig, age_limits: AgeLimits, deadband: float) -> None:
+        if not (math.isfinite(deadband) and 0.0 <= deadband < safety.joystick_limit):
+            raise ValueError(f"deadband {deadband} must be in [0, joystick_limit {safety.joystick_limit})")
+        self._limit = safety.joystick_limit
+        self._limits = age_limits
+        self._deadband = deadband
+        self._dropped = dict.fromkeys(JOYSTICK_DROP_REASONS, 0)
+        self._last_seen: object = None
+        self._last_seen_time: object = None
+        self._deflection: FloatArray | None = None  # of the last valid sample
+        self._at_rest = True
+        self._buttons: tuple[bool, ...] = ()
+        self._receive_time_s = -math.inf
+        self._needs_rest = True  # at start, motion begins from rest
+
+    def require_rest(self) -> None:
+        """Gate motion until the device is seen at rest (on arm and on every stop)."""
+        self._needs_rest = True
+
+    def update(self, sample: JoystickSample | None, health: str | None, now_s: float) -> JoystickGuardResult:
+        """Process ``sample`` if new, with the adapter's ``health``, at ``now_s`` [s]. Never raises."""
+        try:
+            now = float(now_s)
+            if sample is not None and math.isfinite(now) and self._is_new(sample):
+                self._process(sample, now)
+            return self._result(health, now)
+        except Exception:  # defensive: never an exception into the loop; gate and stop instead
+            self._dropped["invalid"] += 1
+            self._needs_rest = True
+            return JoystickGuardResult(
+                frozen(np.zeros(3)), self._at_rest, "lost", True, None, (), self._snapshot(), None
+            )
+
+    def _is_new(self, sample: object) -> bool:
+        # A new object, or (for an adapter that reuses one) a changed receive stamp.
+        time = getattr(sample, "receive_time_s", None)
+        if sample is self._last_seen and time is self._last_seen_time:
+            return False
+        self._last_seen = sample
+        self._last_seen_time = time
+        return True
+
+    def _process(self, sample: object, now_s: float) -> None:
+        try:
+            with np.errstate(all="ignore"):
+                deflection = real_vector(getattr(sample, "deflection"), 3)  # noqa: B009 (odd objects)
+                receive_time_s = real_number(getattr(sample, "receive_time_s"))  # noqa: B009
+                buttons = _buttons(getattr(sample, "buttons", ()))
+                if receive_time_s > now_s + FUTURE_TOLERANCE_S:
+                    raise SampleRejected("future_stamp")
+                if not bool(np.all(np.abs(deflection) <= self._limit)):
+                    raise SampleRejected("out_of_range")
+                if receive_time_s < self._receive_time_s:
+                    raise SampleRejected("out_of_order")  # an old report must not replace a newer one
+        except SampleRejected as rejected:
+            self._dropped[rejected.reason] += 1
+            return
+        except Exception:
+            self._dropped["invalid"] += 1
+            return
+        self._deflection = frozen(deflection)
+        self._at_rest = at_rest(deflection, self._deadband)
+        self._buttons = buttons
+        self._receive_time_s = receive_time_s
+
+    def _snapshot(self) -> Mapping[str, int]:
+        return MappingProxyType(dict(self._dropped))
+
+    def _result(self, health: object, now_s: float) -> JoystickGuardResult:
+        reason = None if health is None else str(health)[:_HEALTH_TEXT_LIMIT]
+        has_sample = self._deflection is not None
+        age_s = now_s - self._receive_time_s if has_sample else None
+        state: JoystickState
+        if reason is not None:
+            state = "unhealthy"
+        elif not has_sample:
+            state = "missing"
+        elif self._at_rest:
+            state = "at_rest"
+        else:
+            state = freshness(age_s if age_s is not None else math.nan, self._limits)
+        if has_sample and not self._at_rest and state in _STALE_STATES:
+            self._needs_rest = True
+        elif self._at_rest and reason is None:
+            # Seen at rest, or never deflected at all (a SpaceMouse is silent until touched: its
+            # first push after the start must count).
+            self._needs_rest = False
+        deflection = self._deflection
+        if deflection is None or state != "fresh" or self._needs_rest:
+            deflection = frozen(np.zeros(3))
+        return JoystickGuardResult(
+            deflection, self._at_rest, state, self._needs_rest, reason, self._buttons, self._snapshot(), age_s
+        )
