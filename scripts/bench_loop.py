@@ -1,16 +1,28 @@
 #!/usr/bin/env python3
-"""Benchmark of the control loop: per-tick compute time and real-time tick precision.
+"""Benchmark of the control loop: the servo floor, the daemon's tick, the real-time loop, the state's trip.
 
-Measures, in one run (these machines are shared and noisy: compare figures of the same run):
+Everything is measured in one run (these machines are shared and noisy: compare figures of the same
+run, each beside its anchor):
 
-- the compute time of one ``ControlPipeline.step()`` on the Gen3 with the loopback fakes, against a
-  baseline of Pinocchio's forward kinematics + Jacobian alone (the floor of any servo tick);
-- the real-time loop (``run_fixed_rate`` on ``MonotonicClock``, the full step, state published on
-  Zenoh over loopback) at 200 Hz and 1 kHz: start lateness p50/p99, missed ticks, the process CPU
-  share; and the same loop with an empty step as the scheduler baseline.
+- ``servo_floor_us_*``: the least any servo tick costs: Pinocchio's forward kinematics + Jacobian
+  of the daemon's model at varying joint positions, and one damped least-squares solve;
+- ``daemon_tick_us_*``: ``pipeline.step()`` on the simulated clock (Gen3, dual mode, armed, the
+  trial running, the state published on Zenoh) minus the time spent inside the simulated
+  participant and the fake arm (``sim_fakes_us_*``), per tick; ``state_encode_us_p50``: one state
+  message encoded as the publisher does;
+- the real-time loop on ``MonotonicClock`` at 1 kHz (and 200 Hz): start lateness, missed ticks and
+  the process's CPU share with the full step and Zenoh publishing; the same wake-up with an empty
+  step and with 200 us of busy work (the mechanism itself); the anchor: a plain ``asyncio.sleep``
+  loop (``asyncio_sleep_lateness_us_p99_1000hz``);
+- ``state_one_way_us_p99``: from a 1 kHz tick's start to the state's receipt by a Zenoh subscriber
+  in another process (``CLOCK_MONOTONIC`` is one time line for both); the anchor
+  ``zenoh_one_way_us_p99``: Zenoh alone, the same message size, publisher and subscriber processes;
+- ``replay_speedup`` (``scripts/bench_replay.py``'s functions) and ``sim_session_speedup``: a short
+  study session (one dual trial) on the simulated clock, simulated seconds per wall second.
 
-    python scripts/bench_loop.py --json          # one JSON object on stdout
-    python scripts/bench_loop.py --seconds 20    # longer real-time runs, human-readable
+    python scripts/bench_loop.py --json           # one JSON object on stdout
+    python scripts/bench_loop.py --quick --json   # shorter runs (make bench)
+    python scripts/bench_loop.py --seconds 20     # longer real-time runs, human-readable
 """
 
 from __future__ import annotations
@@ -18,117 +30,181 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import resource
-import socket
+import os
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from bench_loop_parts import (
+    cpu_s,
+    daemon_real_time_run,
+    percentiles_us,
+    real_time_run,
+    run_async,
+    simulated_daemon,
+    wrap_fakes,
+    zenoh_one_way,
+)
 
-from daemon.clock import MonotonicClock, SimulatedClock
-from daemon.config import Config, parse_config
-from daemon.loop import LoopStats, run_fixed_rate
-from daemon.runtime import Daemon
+from daemon.clock import MonotonicClock
+from protocol.state import encode_state
 
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def _config(rate_hz: float, zenoh: bool) -> Config:
-    return parse_config(
-        {
-            "loop": {"rate_hz": rate_hz},
-            "zenoh": {"enabled": zenoh, "listen": [f"tcp/127.0.0.1:{_free_port()}"]},
-        },
-        "<bench>",
-    )
+DEFAULT_SPIN_S = 0.0  # the timerfd wakes on time: nothing is spun unless asked (--spin-s)
 
 
-def _percentiles_us(samples_s: np.ndarray) -> tuple[float, float]:
-    p50, p99 = np.percentile(samples_s * 1e6, [50, 99])
-    return round(float(p50), 1), round(float(p99), 1)
-
-
-def bench_step(ticks: int) -> dict[str, float]:
-    """Per-tick compute time of step() on the simulated clock, and the FK + Jacobian baseline."""
-    clock = SimulatedClock()
-    with Daemon(_config(200.0, zenoh=False), clock) as daemon:
-        pipeline, period_s = daemon.pipeline, 1.0 / 200.0
-        for _ in range(200):  # warm-up: first ticks build the link and the trial
-            clock.advance(period_s)
-            pipeline.step(clock.now())
+def bench_servo_floor(ticks: int) -> dict[str, float]:
+    """FK + Jacobian at varying joint positions and one damped least-squares solve, nothing else."""
+    with simulated_daemon(zenoh=False) as (daemon, _):
+        model, damping = daemon.model, daemon.config.control.damping
+        rng = np.random.default_rng(7)
+        low, high = model.lower_limits_rad, model.upper_limits_rad
+        start = model.start_joint_positions_rad
+        span = np.where(np.isfinite(high - low), (high - low) * 0.1, 0.3)
+        angles = start + rng.uniform(-1.0, 1.0, (ticks, start.size)) * span
+        twists = rng.normal(0.0, 0.05, (ticks, 6))
         durations = np.empty(ticks)
         for i in range(ticks):
+            began = time.perf_counter()
+            _, jacobian = model.effector_pose_and_jacobian(angles[i])
+            rows = jacobian.shape[0]
+            gram = jacobian @ jacobian.T + damping**2 * np.eye(rows)
+            jacobian.T @ np.linalg.solve(gram, twists[i, :rows])
+            durations[i] = time.perf_counter() - began
+    p50, p99 = percentiles_us(durations)
+    return {"servo_floor_us_p50": p50, "servo_floor_us_p99": p99}
+
+
+def bench_daemon_tick(ticks: int) -> dict[str, float | int | str]:
+    """step() minus the fakes, per tick, armed with the trial running; and one state's encoding."""
+    with simulated_daemon(zenoh=True) as (daemon, clock):
+        pipeline = daemon.pipeline
+        period_s = 1.0 / daemon.config.loop.rate_hz
+        for _ in range(int(10.0 / period_s)):  # the participant arrives and arms (0.3 s, then retries)
             clock.advance(period_s)
-            start = time.perf_counter()
-            pipeline.step(clock.now())
-            durations[i] = time.perf_counter() - start
-        model = daemon.model
-        angles = model.start_joint_positions_rad
-        baseline = np.empty(ticks)
+            state = pipeline.step(clock.now())
+            if state.status == "armed" and clock.now() > 2.0:
+                break
+        fakes_s = wrap_fakes(daemon)
+        steps, fakes, armed = np.empty(ticks), np.empty(ticks), 0
         for i in range(ticks):
-            start = time.perf_counter()
-            model.effector_pose_and_jacobian(angles)
-            baseline[i] = time.perf_counter() - start
-    p50, p99 = _percentiles_us(durations)
-    b50, b99 = _percentiles_us(baseline)
+            clock.advance(period_s)
+            fakes_s[0] = 0.0
+            began = time.perf_counter()
+            state = pipeline.step(clock.now())
+            steps[i] = time.perf_counter() - began
+            fakes[i] = fakes_s[0]
+            armed += state.status == "armed"
+        encode = np.empty(min(ticks, 2000))
+        for i in range(encode.size):
+            began = time.perf_counter()
+            encode_state(state)
+            encode[i] = time.perf_counter() - began
+    t50, t99 = percentiles_us(steps - fakes)
+    f50, f99 = percentiles_us(fakes)
+    s50, s99 = percentiles_us(steps)
     return {
-        "tick_compute_us_p50": p50,
-        "tick_compute_us_p99": p99,
-        "baseline_fk_jacobian_us_p50": b50,
-        "baseline_fk_jacobian_us_p99": b99,
+        "daemon_tick_us_p50": t50,
+        "daemon_tick_us_p99": t99,
+        "sim_fakes_us_p50": f50,
+        "sim_fakes_us_p99": f99,
+        "step_with_fakes_us_p50": s50,
+        "step_with_fakes_us_p99": s99,
+        "daemon_tick_armed_share": round(armed / ticks, 3),
+        "state_encode_us_p50": percentiles_us(encode)[0],
+        "state_bytes": len(encode_state(state)),
     }
 
 
-def _cpu_s() -> float:
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
+def _busy(duration_s: float) -> Callable[[float], None]:
+    def step(now_s: float) -> None:
+        end_s = time.monotonic() + duration_s
+        while time.monotonic() < end_s:
+            pass
+
+    return step
 
 
-async def _real_time_run(rate_hz: float, seconds: float, full_step: bool) -> tuple[LoopStats, float]:
-    clock = MonotonicClock(spin_s=Config().loop.spin_s)
-    stats = LoopStats()
-    if full_step:
-        with Daemon(_config(rate_hz, zenoh=True), clock) as daemon:
-            cpu0, wall0 = _cpu_s(), time.monotonic()
-            end_s = clock.now() + seconds
-            await run_fixed_rate(clock, rate_hz, daemon.pipeline.step, lambda: clock.now() >= end_s, stats)
-            cpu_share = (_cpu_s() - cpu0) / (time.monotonic() - wall0)
-            daemon.robot.stop()
-    else:
-        cpu0, wall0 = _cpu_s(), time.monotonic()
-        end_s = clock.now() + seconds
-        await run_fixed_rate(clock, rate_hz, lambda now_s: None, lambda: clock.now() >= end_s, stats)
-        cpu_share = (_cpu_s() - cpu0) / (time.monotonic() - wall0)
-    return stats, cpu_share
+async def _plain_sleep_loop(rate_hz: float, seconds: float) -> tuple[np.ndarray, float]:
+    """The anchor: sleep until the next grid point with asyncio.sleep, nothing else."""
+    period_s, lateness = 1.0 / rate_hz, []
+    cpu0, wall0 = cpu_s(), time.monotonic()
+    start_s = time.monotonic()
+    for k in range(int(seconds * rate_hz)):
+        deadline_s = start_s + k * period_s
+        await asyncio.sleep(max(0.0, deadline_s - time.monotonic()))
+        lateness.append(time.monotonic() - deadline_s)
+    return np.array(lateness), (cpu_s() - cpu0) / (time.monotonic() - wall0)
 
 
-def bench_real_time(seconds: float, baseline_seconds: float) -> dict[str, float | int]:
-    """Lateness, missed ticks and CPU share of the real-time loop at 200 Hz and 1 kHz."""
-    try:
-        import uvloop
+def bench_wake(seconds: float, spin_s: float) -> dict[str, float | int | str]:
+    """The wake-up mechanism at 1 kHz with an empty step and with 200 us of work, beside the anchor."""
+    results: dict[str, float | int | str] = {"wake": MonotonicClock().wake, "spin_s": spin_s}
+    lateness, cpu_share = run_async(_plain_sleep_loop(1000.0, seconds))
+    results["asyncio_sleep_lateness_us_p50_1000hz"], results["asyncio_sleep_lateness_us_p99_1000hz"] = (
+        percentiles_us(lateness)
+    )
+    results["asyncio_sleep_cpu_share_1000hz"] = round(cpu_share, 3)
+    for name, step in (("empty", None), ("busy200us", _busy(200e-6))):
+        stats, cpu_share = run_async(real_time_run(MonotonicClock(spin_s), 1000.0, seconds, step))
+        results[f"wake_{name}_lateness_us_p50_1000hz"], results[f"wake_{name}_lateness_us_p99_1000hz"] = (
+            percentiles_us(stats.lateness_s)
+        )
+        results[f"wake_{name}_missed_ticks_1000hz"] = stats.missed_ticks
+        results[f"wake_{name}_ticks_1000hz"] = stats.ticks
+        results[f"wake_{name}_cpu_share_1000hz"] = round(cpu_share, 3)
+    return results
 
-        runner: Any = uvloop.run
-    except ImportError:
-        runner = asyncio.run
+
+def bench_real_time(seconds: float, spin_s: float) -> dict[str, float | int]:
+    """The full step with Zenoh publishing at 1 kHz (the state's trip to another process) and 200 Hz."""
     results: dict[str, float | int] = {}
-    for rate_hz, suffix in ((200.0, "200hz"), (1000.0, "1000hz")):
-        stats, cpu_share = runner(_real_time_run(rate_hz, seconds, full_step=True))
-        p50, p99 = _percentiles_us(stats.lateness_s)
+    for rate_hz, suffix in ((1000.0, "1000hz"), (200.0, "200hz")):
+        stats, cpu_share, one_way_s = run_async(
+            daemon_real_time_run(MonotonicClock(spin_s), rate_hz, seconds, subscribe=rate_hz == 1000.0)
+        )
+        p50, p99 = percentiles_us(stats.lateness_s)
         results[f"lateness_us_p50_{suffix}"] = p50
         results[f"lateness_us_p99_{suffix}"] = p99
         results[f"missed_ticks_{suffix}"] = stats.missed_ticks
         results[f"ticks_{suffix}"] = stats.ticks
         results[f"cpu_share_{suffix}"] = round(cpu_share, 3)
-        base_stats, base_cpu = runner(_real_time_run(rate_hz, baseline_seconds, full_step=False))
-        _, b99 = _percentiles_us(base_stats.lateness_s)
-        results[f"baseline_empty_step_lateness_us_p99_{suffix}"] = b99
-        results[f"baseline_empty_step_cpu_share_{suffix}"] = round(base_cpu, 3)
+        if one_way_s is not None:
+            results["state_one_way_us_p50"], results["state_one_way_us_p99"] = percentiles_us(one_way_s)
+            results["state_one_way_received"] = int(one_way_s.size)
     return results
+
+
+def bench_zenoh(messages: int, size_bytes: int) -> dict[str, float | int]:
+    """Zenoh's own one-way time for a message of ``size_bytes``, to a subscriber in another process."""
+    one_way_s = zenoh_one_way(messages, size_bytes)
+    p50, p99 = percentiles_us(one_way_s)
+    return {
+        "zenoh_one_way_us_p50": p50,
+        "zenoh_one_way_us_p99": p99,
+        "zenoh_one_way_received": int(one_way_s.size),
+    }
+
+
+def bench_speedups(replay_seconds: float, session_targets: int) -> dict[str, float | bool]:
+    """The replay's speed-up (bench_replay's own functions) and a short simulated session's."""
+    import tempfile
+
+    import bench_replay
+    from bench_loop_parts import simulated_session_speedup
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "bench.mcap")
+        bench_replay.bench_recording(replay_seconds, path)
+        replayed = bench_replay.bench_replay(path)
+        session = simulated_session_speedup(os.path.join(folder, "session"), session_targets)
+    return {
+        "replay_speedup": replayed["replay_speedup"],
+        "replay_bit_exact": replayed["replay_bit_exact"],
+        "replay_recorded_s": replay_seconds,
+        **session,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,15 +212,30 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--ticks", type=int, default=5000, help="ticks for the compute-time measurement")
-    parser.add_argument("--seconds", type=float, default=10.0, help="duration of each real-time run [s]")
-    parser.add_argument(
-        "--baseline-seconds", type=float, default=3.0, help="duration of each empty-step run [s]"
-    )
+    parser.add_argument("--quick", action="store_true", help="shorter runs (a few minutes in all)")
+    parser.add_argument("--ticks", type=int, help="ticks of the compute-time measurements")
+    parser.add_argument("--seconds", type=float, help="duration of each real-time run [s]")
+    parser.add_argument("--spin-s", type=float, default=DEFAULT_SPIN_S, help="MonotonicClock's spin [s]")
     args = parser.parse_args(argv)
-    results: dict[str, Any] = {"robot": "gen3", "seconds_per_rate": args.seconds}
-    results.update(bench_step(args.ticks))
-    results.update(bench_real_time(args.seconds, args.baseline_seconds))
+    ticks = args.ticks or (2000 if args.quick else 5000)
+    seconds = args.seconds or (5.0 if args.quick else 10.0)
+    results: dict[str, Any] = {
+        "robot": "gen3",
+        "mode": "dual",
+        "seconds_per_run": seconds,
+        "python": sys.version.split()[0],
+    }
+    results["sched"] = "fifo" if os.sched_getscheduler(0) == os.SCHED_FIFO else "other"
+    results.update(bench_servo_floor(ticks))
+    results.update(bench_daemon_tick(ticks))
+    results.update(bench_wake(seconds, args.spin_s))
+    results.update(bench_real_time(seconds, args.spin_s))
+    results.update(bench_zenoh(int(seconds * 1000), int(results["state_bytes"])))
+    results.update(bench_speedups(5.0 if args.quick else 30.0, 1 if args.quick else 15))
+    anchor = float(results["asyncio_sleep_lateness_us_p99_1000hz"])
+    results["wake_vs_asyncio_sleep_p99_ratio"] = round(
+        anchor / max(float(results["wake_empty_lateness_us_p99_1000hz"]), 1.0), 1
+    )
     if args.json:
         print(json.dumps(results))
     else:
