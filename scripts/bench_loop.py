@@ -29,11 +29,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -51,7 +52,7 @@ from bench_loop_parts import (
 from daemon.clock import MonotonicClock
 from protocol.state import encode_state
 
-DEFAULT_SPIN_S = 0.0  # the timerfd wakes on time: nothing is spun unless asked (--spin-s)
+DEFAULT_SPIN_S = 0.0001  # the timerfd wakes 100 us early; the rest is spun (the wake-up's own latency)
 
 
 def bench_servo_floor(ticks: int) -> dict[str, float]:
@@ -138,8 +139,28 @@ async def _plain_sleep_loop(rate_hz: float, seconds: float) -> tuple[np.ndarray,
     return np.array(lateness), (cpu_s() - cpu0) / (time.monotonic() - wall0)
 
 
-def bench_wake(seconds: float, spin_s: float) -> dict[str, float | int | str]:
+@contextlib.contextmanager
+def _scheduling(fifo_priority: int | None) -> Iterator[str]:
+    """SCHED_FIFO at ``fifo_priority`` for the block (needs CAP_SYS_NICE), as the service file's
+    commented CPUSchedulingPolicy=fifo would give the daemon; None: the scheduling as it is."""
+    if fifo_priority is None:
+        yield "fifo" if os.sched_getscheduler(0) == os.SCHED_FIFO else "other"
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
+    try:
+        yield "fifo"
+    finally:
+        os.sched_setscheduler(0, policy, param)
+
+
+def bench_wake(seconds: float, spin_s: float, fifo_priority: int | None) -> dict[str, float | int | str]:
     """The wake-up mechanism at 1 kHz with an empty step and with 200 us of work, beside the anchor."""
+    with _scheduling(fifo_priority) as policy:
+        return _bench_wake(seconds, spin_s) | {"wake_sched": policy}
+
+
+def _bench_wake(seconds: float, spin_s: float) -> dict[str, float | int | str]:
     results: dict[str, float | int | str] = {"wake": MonotonicClock().wake, "spin_s": spin_s}
     lateness, cpu_share = run_async(_plain_sleep_loop(1000.0, seconds))
     results["asyncio_sleep_lateness_us_p50_1000hz"], results["asyncio_sleep_lateness_us_p99_1000hz"] = (
@@ -215,6 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="shorter runs (a few minutes in all)")
     parser.add_argument("--ticks", type=int, help="ticks of the compute-time measurements")
     parser.add_argument("--seconds", type=float, help="duration of each real-time run [s]")
+    parser.add_argument(
+        "--fifo", type=int, metavar="PRIORITY", help="run the wake-up runs under SCHED_FIFO (root)"
+    )
+    parser.add_argument("--wake-only", action="store_true", help="only the wake-up runs beside their anchor")
     parser.add_argument("--spin-s", type=float, default=DEFAULT_SPIN_S, help="MonotonicClock's spin [s]")
     args = parser.parse_args(argv)
     ticks = args.ticks or (2000 if args.quick else 5000)
@@ -226,9 +251,12 @@ def main(argv: list[str] | None = None) -> int:
         "python": sys.version.split()[0],
     }
     results["sched"] = "fifo" if os.sched_getscheduler(0) == os.SCHED_FIFO else "other"
+    if args.wake_only:
+        print(json.dumps(results | bench_wake(seconds, args.spin_s, args.fifo)))
+        return 0
     results.update(bench_servo_floor(ticks))
     results.update(bench_daemon_tick(ticks))
-    results.update(bench_wake(seconds, args.spin_s))
+    results.update(bench_wake(seconds, args.spin_s, args.fifo))
     results.update(bench_real_time(seconds, args.spin_s))
     results.update(bench_zenoh(int(seconds * 1000), int(results["state_bytes"])))
     results.update(bench_speedups(5.0 if args.quick else 30.0, 1 if args.quick else 15))
