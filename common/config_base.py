@@ -6,8 +6,33 @@ no safety key may silently take a value that compares false with every bound.
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class StrictModel(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class TransformConfig(StrictModel):
+    """A fixed rigid transform: the child frame's pose in the parent frame.
+
+    ``p_parent = R(quat_xyzw) @ p_child + position_m``. The quaternion is normalised when used;
+    a far-from-unit one is a typo and is rejected.
+    """
+
+    position_m: tuple[float, float, float] = Field(
+        default=(0.0, 0.0, 0.0), description="origin of the child frame in the parent frame [m]"
+    )
+    quat_xyzw: tuple[float, float, float, float] = Field(
+        default=(0.0, 0.0, 0.0, 1.0),
+        description="orientation of the child frame in the parent frame (x, y, z, w)",
+    )
+
+    @model_validator(mode="after")
+    def _quaternion_is_unit(self) -> TransformConfig:
+        norm = math.sqrt(sum(value * value for value in self.quat_xyzw))
+        if abs(norm - 1.0) > 1e-3:
+            raise ValueError(f"quat_xyzw {list(self.quat_xyzw)} has norm {norm:.6f}, expected 1")
+        return self

@@ -109,7 +109,7 @@ class Daemon:
         self._shutdown_requests = 0
         self._shutdown_started_s: float | None = None
         self._immediate_tick_done = False
-        self.model = RobotModel(config.robot.model)
+        self.model = RobotModel.from_config(config.robot)
         self.publisher: StatePublisher | None = None
         self.recorder: Recorder | None = None
         self._transitions_seen = 0

@@ -19,10 +19,11 @@ from numpy.testing import assert_allclose
 from pydantic import ValidationError
 
 from adapters.base import BodyPoseSource, PoseSample
-from adapters.hololens.config import HoloLensConfig, TransformConfig
+from adapters.hololens.config import HoloLensConfig
 from adapters.hololens.subscriber import HoloLensBodySource, create
 from adapters.registry import AdapterContext
 from apps.fake_headset import FakeHeadset, zenoh_config
+from common.config_base import TransformConfig
 from common.rotations import quat_to_matrix
 from daemon.clock import SimulatedClock
 from protocol.codec import MAX_PAYLOAD_BYTES

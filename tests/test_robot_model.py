@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from common.rotations import matrix_to_axis_angle
+from daemon.config.models import Config
 from daemon.control.robot_model import MODEL_SPECS, RobotModel
 
 MM = 1e-3
@@ -207,3 +208,40 @@ def test_bad_inputs_are_rejected(gen3: RobotModel) -> None:
         RobotModel("ur5")
     with pytest.raises(ValueError, match="7 joints"):
         gen3.configuration(np.zeros(6))
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_every_pose_and_jacobian_is_in_w_when_the_base_is_placed(gen3: RobotModel, seed: int) -> None:
+    """``robot.base_pose_in_world``: the effector pose is T_WB times the base-frame pose, and the
+    Jacobian in W gives the velocity of that W position (finite differences), not the base's."""
+    rng = np.random.default_rng(seed)
+    angle = float(rng.uniform(-np.pi, np.pi))
+    config = Config.model_validate(
+        {"robot": {"base_pose_in_world": {
+            "position_m": tuple(rng.uniform(-1.0, 1.0, 3)),
+            "quat_xyzw": (0.0, 0.0, float(np.sin(angle / 2)), float(np.cos(angle / 2))),
+        }}}
+    )  # fmt: skip
+    placed = RobotModel.from_config(config.robot)
+    base = placed._base_in_world
+    assert base is not None
+    angles = _random_angles(gen3, rng)
+    pose_in_base, jacobian_in_base = gen3.effector_pose_and_jacobian(angles)
+    pose, jacobian = placed.effector_pose_and_jacobian(angles)
+    assert_allclose(pose.position, base.rotation @ pose_in_base.position + base.position, atol=1e-12)
+    assert_allclose(pose.rotation, base.rotation @ pose_in_base.rotation, atol=1e-12)
+    velocity_rad_s = rng.uniform(-1.0, 1.0, angles.size)
+    step_s = 1e-7
+    moved = placed.effector_pose(angles + step_s * velocity_rad_s).position
+    assert_allclose((moved - pose.position) / step_s, jacobian[:3] @ velocity_rad_s, atol=1e-5)
+    assert not np.allclose(jacobian[:3], jacobian_in_base[:3])
+
+
+def test_an_identity_base_returns_the_kinematics_unchanged(gen3: RobotModel) -> None:
+    """The default: W is the base, and the numbers are Pinocchio's own (bit for bit)."""
+    placed = RobotModel.from_config(Config().robot)
+    angles = gen3.start_joint_positions_rad
+    pose, jacobian = placed.effector_pose_and_jacobian(angles)
+    pose0, jacobian0 = gen3.effector_pose_and_jacobian(angles)
+    assert np.array_equal(pose.position, pose0.position) and np.array_equal(jacobian, jacobian0)

@@ -7,35 +7,11 @@ units in key names).
 
 from __future__ import annotations
 
-import math
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field
 
-from common.config_base import StrictModel
-
-
-class TransformConfig(StrictModel):
-    """A fixed rigid transform: the child frame's pose in the parent frame.
-
-    ``p_parent = R(quat_xyzw) @ p_child + position_m``. The quaternion is normalised when used;
-    a far-from-unit one is a typo and is rejected.
-    """
-
-    position_m: tuple[float, float, float] = Field(
-        default=(0.0, 0.0, 0.0), description="origin of the child frame in the parent frame [m]"
-    )
-    quat_xyzw: tuple[float, float, float, float] = Field(
-        default=(0.0, 0.0, 0.0, 1.0),
-        description="orientation of the child frame in the parent frame (x, y, z, w)",
-    )
-
-    @model_validator(mode="after")
-    def _quaternion_is_unit(self) -> TransformConfig:
-        norm = math.sqrt(sum(value * value for value in self.quat_xyzw))
-        if abs(norm - 1.0) > 1e-3:
-            raise ValueError(f"quat_xyzw {list(self.quat_xyzw)} has norm {norm:.6f}, expected 1")
-        return self
+from common.config_base import StrictModel, TransformConfig
 
 
 class HoloLensConfig(StrictModel):

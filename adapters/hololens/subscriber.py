@@ -28,10 +28,11 @@ from typing import Any
 import numpy as np
 
 from adapters.base import AdapterInitError, LatestValue, PoseSample
-from adapters.hololens.config import HoloLensConfig, TransformConfig
+from adapters.hololens.config import HoloLensConfig
 from adapters.hololens.frames import head_in_headset_world, tracked_frame_in_world
 from adapters.registry import AdapterContext
 from adapters.zenoh_input import DropLog, daemon_session, payload_callback, undeclare_quietly
+from common.config_base import TransformConfig
 from common.rotations import RigidPose
 from protocol.codec import MAX_PAYLOAD_BYTES, DropKind
 from protocol.headset import HeadsetCodecError, decode_headset_pose

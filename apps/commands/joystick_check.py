@@ -115,7 +115,7 @@ def participant_from_config(config: Config, at: Vec3 | None = None) -> Participa
     from daemon.control.robot_model import RobotModel
     from daemon.runtime import robot_description
 
-    model = RobotModel(config.robot.model)
+    model = RobotModel.from_config(config.robot)
     effector = model.effector_pose(robot_description(config, model).start_joint_positions_rad).position
     facing = np.asarray(effector, dtype=np.float64) - np.asarray(at, dtype=np.float64)
     facing[2] = 0.0

@@ -23,7 +23,7 @@ from adapters.loopback.config import (
 )
 from adapters.natnet.config import NatNetConfig
 from adapters.spacemouse.config import SpaceMouseConfig
-from common.config_base import StrictModel
+from common.config_base import StrictModel, TransformConfig
 
 # Adapter config models import only pydantic: choosing an adapter by name imports no vendor library.
 from common.vocabulary import ControlMode
@@ -74,6 +74,10 @@ class RobotConfig(StrictModel):
         None, description="initial joint angles of the fake robot [deg], joint_1 first; None: the model's own"
     )
     adapter: RobotAdapterConfig = Field(default_factory=FakeRobotConfig)
+    base_pose_in_world: TransformConfig = Field(
+        default_factory=TransformConfig,
+        description="the robot base's pose in the world frame W; identity: W is the base",
+    )
 
 
 BodyInputConfig = Annotated[

@@ -11,6 +11,7 @@ Pure functions: the Jacobian, the poses and the limits are inputs.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -62,10 +63,18 @@ def pose_error_twist(
     return np.asarray(gain_per_s * np.concatenate([position_error, rotation_error]), dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=8)
+def _damped_identity(rows: int, damping: float) -> FloatArray:
+    """``damping^2 I`` (read-only), made once per size and damping: it is the same every tick."""
+    matrix = (damping**2) * np.eye(rows)
+    matrix.setflags(write=False)
+    return matrix
+
+
 def damped_least_squares(jacobian: FloatArray, twist: FloatArray, damping: float) -> FloatArray:
     """Joint velocities ``J^T (J J^T + damping^2 I)^-1 twist`` (minimum norm, bounded near singularities)."""
     rows = jacobian.shape[0]
-    gram = jacobian @ jacobian.T + (damping**2) * np.eye(rows)
+    gram = jacobian @ jacobian.T + _damped_identity(rows, damping)
     return np.asarray(jacobian.T @ np.linalg.solve(gram, twist), dtype=np.float64)
 
 
@@ -84,17 +93,19 @@ def clamp_at_joint_limits(
     (its Jacobian column removed) and the rest is solved again: the redundant joints take over, and
     motion away from the limit stays allowed. At most one pass per joint.
     """
-    active = np.ones(jacobian.shape[1], dtype=bool)
     velocities = damped_least_squares(jacobian, twist, damping)
+    at_lower = joint_positions_rad <= lower_limits_rad + margin_rad
+    at_upper = joint_positions_rad >= upper_limits_rad - margin_rad
+    if not (at_lower.any() or at_upper.any()):
+        return velocities  # no joint in a margin: nothing to freeze
+    active = np.ones(jacobian.shape[1], dtype=bool)
     for _ in range(jacobian.shape[1]):
-        toward_lower = (joint_positions_rad <= lower_limits_rad + margin_rad) & (velocities < 0.0)
-        toward_upper = (joint_positions_rad >= upper_limits_rad - margin_rad) & (velocities > 0.0)
-        blocked = active & (toward_lower | toward_upper)
-        if not np.any(blocked):
+        blocked = active & ((at_lower & (velocities < 0.0)) | (at_upper & (velocities > 0.0)))
+        if not blocked.any():
             break
         active &= ~blocked
         velocities = np.zeros(jacobian.shape[1])
-        if np.any(active):
+        if active.any():
             velocities[active] = damped_least_squares(jacobian[:, active], twist, damping)
     return velocities
 
@@ -102,9 +113,9 @@ def clamp_at_joint_limits(
 def limit_scale(joint_velocities_rad_s: FloatArray, jacobian: FloatArray, limits: ServoLimits) -> float:
     """The largest factor in (0, 1] that brings every joint and Cartesian speed under its cap."""
     scale = 1.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        joint_ratio = np.abs(joint_velocities_rad_s) / limits.joint_speed_rad_s
-    worst_joint = float(np.max(joint_ratio)) if joint_ratio.size else 0.0
+    # The caps are finite and > 0 (OutputLimits checks them): no division by zero to silence here.
+    joint_ratio = np.abs(joint_velocities_rad_s) / limits.joint_speed_rad_s
+    worst_joint = float(joint_ratio.max()) if joint_ratio.size else 0.0
     if worst_joint > 1.0:
         scale = min(scale, 1.0 / worst_joint)
     effector_twist = jacobian @ joint_velocities_rad_s

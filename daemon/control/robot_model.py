@@ -16,7 +16,8 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from common.arrays import FloatArray
-from common.rotations import RigidPose
+from common.rotations import RigidPose, quat_normalized, quat_to_matrix
+from daemon.config.models import RobotConfig
 
 
 @dataclass(frozen=True)
@@ -43,9 +44,11 @@ class RobotModel:
 
     Args:
         name: ``gen3`` or ``jaco2``.
+        base_in_world: the robot base's pose in the world frame W (``robot.base_pose_in_world``);
+            identity (W is the base) if None. Every pose and Jacobian this model returns is in W.
     """
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, base_in_world: RigidPose | None = None) -> None:
         if name not in MODEL_SPECS:
             raise ValueError(f"unknown robot model {name!r}; known: {', '.join(MODEL_SPECS)}")
         self.name = name
@@ -68,6 +71,27 @@ class RobotModel:
                 upper[i] = self._model.upperPositionLimit[idx]
         self.lower_limits_rad = lower
         self.upper_limits_rad = upper
+        self._circular_list = [bool(c) for c in self._circular]
+        self._linear_index = np.array(
+            [idx for idx, c in zip(self._idx_q, self._circular_list, strict=True) if not c], dtype=np.intp
+        )
+        self._linear_joints = np.array([not c for c in self._circular_list], dtype=bool)
+        self._cos_index = np.array(
+            [idx for idx, c in zip(self._idx_q, self._circular_list, strict=True) if c], dtype=np.intp
+        )
+        self._circular_joints = np.array(self._circular_list, dtype=bool)
+        identity = base_in_world is None or (
+            not np.any(base_in_world.position) and np.array_equal(base_in_world.rotation, np.eye(3))
+        )
+        # None when W is the base: the kinematics are then returned as Pinocchio computes them.
+        self._base_in_world = None if identity else base_in_world
+
+    @classmethod
+    def from_config(cls, robot: RobotConfig) -> RobotModel:
+        """The model ``robot.model`` with its base at ``robot.base_pose_in_world``."""
+        base = robot.base_pose_in_world
+        rotation = quat_to_matrix(quat_normalized(np.array(base.quat_xyzw, dtype=np.float64)))
+        return cls(robot.model, RigidPose(np.array(base.position_m, dtype=np.float64), rotation))
 
     @property
     def continuous_joints(self) -> NDArray[np.bool_]:
@@ -84,26 +108,31 @@ class RobotModel:
         if angles.shape != (self.joint_count,):
             raise ValueError(f"{self.name} has {self.joint_count} joints, got {angles.shape}")
         q = np.zeros(self._model.nq)
-        for angle, idx, circular in zip(angles, self._idx_q, self._circular, strict=True):
-            if circular:
-                q[idx] = np.cos(angle)
-                q[idx + 1] = np.sin(angle)
-            else:
-                q[idx] = angle
+        # A continuous joint is (cos, sin) in Pinocchio's q; the others are their angle.
+        q[self._linear_index] = angles[self._linear_joints]
+        circular = angles[self._circular_joints]
+        q[self._cos_index] = np.cos(circular)
+        q[self._cos_index + 1] = np.sin(circular)
         return q
 
     def effector_pose(self, joint_positions_rad: FloatArray) -> RigidPose:
-        """Pose of the effector frame in the robot base frame."""
+        """Pose of the effector frame in W."""
         q = self.configuration(joint_positions_rad)
         pin.framesForwardKinematics(self._model, self._data, q)
         placement = self._data.oMf[self._frame_id]
-        return RigidPose(np.array(placement.translation), np.array(placement.rotation))
+        return self._in_world(np.array(placement.translation), np.array(placement.rotation))
+
+    def _in_world(self, position_in_base: FloatArray, rotation_in_base: FloatArray) -> RigidPose:
+        base = self._base_in_world
+        if base is None:
+            return RigidPose(position_in_base, rotation_in_base)
+        return RigidPose(base.rotation @ position_in_base + base.position, base.rotation @ rotation_in_base)
 
     def effector_pose_and_jacobian(self, joint_positions_rad: FloatArray) -> tuple[RigidPose, FloatArray]:
         """Effector pose and its 6 x n Jacobian, world-aligned at the effector origin.
 
-        Rows 0-2 map joint velocities [rad/s] to the effector's linear velocity in the base frame
-        [m/s]; rows 3-5 to its angular velocity in the base frame [rad/s].
+        Rows 0-2 map joint velocities [rad/s] to the effector's linear velocity in W [m/s]; rows 3-5
+        to its angular velocity in W [rad/s]. The pose is the effector's in W.
         """
         q = self.configuration(joint_positions_rad)
         pin.computeJointJacobians(self._model, self._data, q)
@@ -112,5 +141,11 @@ class RobotModel:
             self._model, self._data, self._frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
         placement = self._data.oMf[self._frame_id]
-        pose = RigidPose(np.array(placement.translation), np.array(placement.rotation))
-        return pose, np.array(jacobian)
+        pose = self._in_world(np.array(placement.translation), np.array(placement.rotation))
+        base = self._base_in_world
+        if base is None:
+            return pose, np.array(jacobian)
+        jacobian_in_world = np.empty_like(jacobian)
+        jacobian_in_world[:3] = base.rotation @ jacobian[:3]
+        jacobian_in_world[3:] = base.rotation @ jacobian[3:]
+        return pose, jacobian_in_world
