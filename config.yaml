@@ -23,6 +23,9 @@ robot:
     kind: fake            # the loopback arm: integrates the commanded joint velocities
     lag_s: 0.03           # first-order lag of its joint velocity loop [s]
     latency_s: 0.01       # command transport delay [s]
+  base_pose_in_world:     # the robot base's pose in the world frame W (every pose is in W)
+    position_m: [0.0, 0.0, 0.0]
+    quat_xyzw: [0.0, 0.0, 0.0, 1.0]   # identity: W is the robot base
 
 inputs:
   body:
