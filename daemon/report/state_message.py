@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
+from pydantic import BaseModel
 
 from common.vocabulary import ControlMode, Status
 from daemon.control.virtual_link import LinkOutput
@@ -18,19 +21,35 @@ from protocol.state import (
     TargetMessage,
 )
 
+M = TypeVar("M", bound=BaseModel)
+
+
+def construct(model: type[M], **values: Any) -> M:
+    """``model.model_construct(**values)`` for a message whose every field is given and was built here
+    from checked numbers, at a fraction of its cost (it runs every tick, six times): the same
+    instance state pydantic's own ``model_construct`` makes, without its per-field defaults pass.
+    A test holds the two equal for every message of the state."""
+    message = model.__new__(model)
+    object.__setattr__(message, "__dict__", values)
+    object.__setattr__(message, "__pydantic_fields_set__", set(values))
+    object.__setattr__(message, "__pydantic_extra__", None)
+    object.__setattr__(message, "__pydantic_private__", None)
+    return message
+
 
 def vec3(values: np.ndarray) -> tuple[float, float, float]:
-    return (float(values[0]), float(values[1]), float(values[2]))
+    x, y, z = values.tolist()
+    return (x, y, z)
 
 
 def _shown(values: np.ndarray, reasons: list[str], name: str) -> tuple[float, ...]:
     """A vector for the wire: JSON has no NaN, and a message a client cannot decode is lost to it;
     a non-finite value (which never reached the robot) is shown as zero and named in the reasons."""
-    array = np.asarray(values, dtype=np.float64)
-    if np.all(np.isfinite(array)):
-        return tuple(float(v) for v in array)
+    numbers: list[float] = np.asarray(values, dtype=np.float64).tolist()
+    if all(map(math.isfinite, numbers)):
+        return tuple(numbers)
     reasons.append(f"display_non_finite:{name}")
-    return tuple(float(v) if np.isfinite(v) else 0.0 for v in array)
+    return tuple(v if math.isfinite(v) else 0.0 for v in numbers)
 
 
 def _shown3(values: np.ndarray, reasons: list[str], name: str) -> tuple[float, float, float]:
@@ -50,8 +69,10 @@ class TickSummary:
 
 def _sources(frame: InputFrame) -> SourcesMessage:
     body, joystick = frame.body, frame.joystick
-    return SourcesMessage.model_construct(
-        body=SourceMessage.model_construct(
+    return construct(
+        SourcesMessage,
+        body=construct(
+            SourceMessage,
             state=frame.body_state,  # usable now: never "fresh" while the adapter reports a problem
             age_s=body.age_s,
             frame_number=body.frame_number,
@@ -59,7 +80,8 @@ def _sources(frame: InputFrame) -> SourcesMessage:
             health=frame.body_health,
             last_drop_reason=frame.body_last_drop_reason,
         ),
-        joystick=SourceMessage.model_construct(
+        joystick=construct(
+            SourceMessage,
             state=joystick.state,
             age_s=joystick.age_s,
             frame_number=None,
@@ -87,12 +109,13 @@ def build_state(
     body = None
     if body_sample is not None and frame.body_pose_in_world is not None:
         q = body_sample.quat_xyzw
-        body = PoseMessage.model_construct(
+        body = construct(
+            PoseMessage,
             position=vec3(body_sample.position_in_world),
-            quat_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            quat_xyzw=tuple(np.asarray(q, dtype=np.float64).tolist()),
         )
     # A singular Jacobian has an infinite condition number, which JSON cannot carry: cap it.
-    condition = min(summary.condition_number, 1e12) if not np.isnan(summary.condition_number) else 1e12
+    condition = min(summary.condition_number, 1e12) if not math.isnan(summary.condition_number) else 1e12
     reasons = list(summary.reasons)
     link = _shown3(link_output.link_in_body, reasons, "link_in_body")
     joystick = _shown3(link_output.joystick_velocity_in_world, reasons, "joystick_velocity_in_world")
@@ -100,8 +123,9 @@ def build_state(
     effector = _shown3(effector_position, reasons, "effector_position_in_world")
     joints = _shown(joint_positions, reasons, "joint_positions")
     sent = _shown(command, reasons, "joint_velocity_command")
-    # model_construct: every field is built here from checked numbers; validation would only cost time.
-    return StateMessage.model_construct(
+    # construct: every field is built here from checked numbers; validation would only cost time.
+    return construct(
+        StateMessage,
         schema_version=SCHEMA_VERSION,
         t=now_s,
         seq=seq,
