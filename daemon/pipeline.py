@@ -1,20 +1,22 @@
-"""One control step, with no timing inside: inputs -> safety -> virtual link -> servo -> limiter -> robot.
+"""One control tick, with no timing inside: sense -> decide -> control -> limit -> act and report.
 
 :meth:`ControlPipeline.step` is what the fixed-rate loop calls every tick and what tests and replay
-call directly with their own times. Data flow of a tick:
+call directly with their own times. Each stage is one method, handed the typed values of the stages
+before it (``daemon.stages``), and each has one package:
 
-1. read every input once, through its guard (``daemon.fusion``, ``daemon.sense.input_guard``);
-2. read the arm's joints (a fault, stale or non-finite feedback is a fault of the daemon) and compute
-   the effector pose and Jacobian (``daemon.control.robot_model``);
-3. apply faults, operator commands and button presses to the state machine (``daemon.safety``);
-4. while armed: advance the virtual link (``daemon.link``, the paper's Eqs. 2-6), clamp the desired
-   point to the allowed space, and run the resolved-rate servo (``daemon.servo``);
-5. limit the command, always, as the last stage (``daemon.limit.output_limiter``): speed,
-   acceleration, joint limits, singularity, workspace; a controlled stop is its ramp to zero, aimed
-   at an input's zero deadline when one is near (``daemon.limit.stop_profile``);
-6. send it to the robot adapter; a finished stop ends with explicit zero speeds and ``stop()``;
-7. update the task (``daemon.task``: the trial, or a study session) and hand the state message to
-   every display (Zenoh, recorder, participant).
+1. **sense** (``daemon.sense``): every input once, through its guard, into an ``InputFrame``; the arm's
+   joints (a fault, stale or non-finite feedback is a robot issue) and the effector pose and Jacobian
+   in W (``daemon.control.robot_model``) -> ``Sensed``;
+2. **decide** (``daemon.decide``): the supervisor applies the reports of other threads (faults,
+   stalls, stops), operator commands and button presses, arming checks and input stops -> ``Decision``;
+3. **control** (``daemon.control``): while armed, the virtual link (the paper's Eqs. 2-6), its desired
+   point clamped into the allowed space it is given, and the resolved-rate servo -> ``Control``;
+4. **limit** (``daemon.limit``): the output limiter, always, last: speed, acceleration, joint limits,
+   singularity, workspace; a controlled stop is its ramp to zero, aimed at an input's zero deadline
+   when one is near -> ``Output``;
+5. **act and report** (``daemon.report``): send to the robot adapter (a finished stop ends with explicit
+   zero speeds and ``stop()``), update the task (``daemon.task``), and hand the state message to every
+   display (Zenoh, recorder, participant).
 
 Everything a tick reads from outside comes through four doors, each observable, so that a recording
 holds all of it and a replay can stand in for it: the input seam (``inputs``), the robot adapter,
@@ -25,6 +27,7 @@ the tick (:attr:`ControlPipeline.on_reports`).
 from __future__ import annotations
 
 import logging
+import math
 from collections import deque
 from collections.abc import Callable
 
@@ -43,6 +46,7 @@ from daemon.limit.output_limiter import OutputLimits, limit_command, ramp_down
 from daemon.limit.stop_profile import time_to_zero_deadline_s
 from daemon.report.state_message import TickSummary, build_state, vec3
 from daemon.sense.input_frame import InputFrame, InputReader
+from daemon.stages import Control, Decision, Output, Sensed
 from daemon.task.task import FreeTeleoperation, Task, TaskView
 from daemon.task.trial import TargetResult, Trial
 from protocol.state import StateMessage, TargetMessage
@@ -179,7 +183,18 @@ class ControlPipeline:
         self._reports.append(("stall_end", "", False, stall_s))
 
     def step(self, now_s: float) -> StateMessage:
-        """Run one control tick at daemon time ``now_s`` [s] and return the state message."""
+        """Run one control tick at daemon time ``now_s`` [s] and return the state message.
+
+        Five stages, each handed the typed values of the ones before it (``daemon.stages``).
+        """
+        sensed = self._sense(now_s)
+        decision = self._decide(sensed)
+        control = self._control(sensed, decision)
+        output = self._limit(sensed, decision, control)
+        return self._act_and_report(sensed, decision, control, output)
+
+    # 1. Sense: every input once, through its guard; the arm's joints and kinematics --------------
+    def _sense(self, now_s: float) -> Sensed:
         dt_s = (
             0.0
             if self._last_t_s is None
@@ -190,33 +205,25 @@ class ControlPipeline:
         frame = self.inputs.read(now_s)
         robot_issue = self._read_feedback(now_s)
         self._frame, self._robot_issue = frame, robot_issue
-        assert self._feedback is not None  # _read_feedback keeps the last good reading
-        joint_positions = self._feedback.positions_rad
-        effector_pose, jacobian = self.model.effector_pose_and_jacobian(joint_positions)
-        if np.all(np.isfinite(effector_pose.position)):
-            self._effector_position_shown = effector_pose.position.copy()
-        status_before = self.supervisor.status
+        feedback = self._feedback
+        assert feedback is not None  # _read_feedback keeps the last good reading
+        effector_pose, jacobian = self.model.effector_pose_and_jacobian(feedback.positions_rad)
+        position = effector_pose.position
+        if math.isfinite(position[0]) and math.isfinite(position[1]) and math.isfinite(position[2]):
+            self._effector_position_shown = position.copy()
+        return Sensed(now_s, dt_s, frame, feedback, robot_issue, effector_pose, jacobian)
 
-        self._apply_faults(now_s, robot_issue)
-        self._apply_commands(now_s, frame, robot_issue, effector_pose)
+    # 2. Decide: faults, reports, commands, buttons and input stops, in the supervisor --------------
+    def _decide(self, sensed: Sensed) -> Decision:
+        now_s, frame = sensed.now_s, sensed.frame
+        status_before = self.supervisor.status
+        self._apply_faults(now_s, sensed.robot_issue)
+        self._apply_commands(now_s, frame, sensed.robot_issue, sensed.effector_pose_in_world)
         if self.supervisor.status == "armed":
             stop_reason = input_stop_reason(self.mode, frame)
             if stop_reason is not None:
                 self.supervisor.stop(stop_reason, now_s)
-
-        reasons = list(frame.reasons)
-        if self._stalled_this_tick:
-            reasons.append("loop_stalled")
-        raw = np.zeros(self.model.joint_count)
-        if self.supervisor.status == "armed":
-            link_output, raw = self.control_law.step(
-                frame, effector_pose, jacobian, joint_positions, dt_s, reasons
-            )
-        else:
-            link_output = self.control_law.held_output(
-                self._effector_position_shown, self.supervisor.status == "stopping"
-            )
-
+        reasons = (*frame.reasons, "loop_stalled") if self._stalled_this_tick else tuple(frame.reasons)
         status = self.supervisor.status
         inputs = self.config.inputs
         stop_time_left_s = (
@@ -224,31 +231,57 @@ class ControlPipeline:
             if status == "stopping"
             else None
         )
+        return Decision(status_before, status, reasons, stop_time_left_s)
+
+    # 3. Control: the paper's law and the servo, while armed ---------------------------------------
+    def _control(self, sensed: Sensed, decision: Decision) -> Control:
+        if decision.status != "armed":
+            held = self.control_law.held_output(self._effector_position_shown, decision.status == "stopping")
+            return Control(held, np.zeros(self.model.joint_count), ())
+        reasons: list[str] = []
+        link_output, raw = self.control_law.step(
+            sensed.frame,
+            sensed.effector_pose_in_world,
+            sensed.jacobian_in_world,
+            sensed.feedback.positions_rad,
+            sensed.dt_s,
+            reasons,
+        )
+        return Control(link_output, raw, tuple(reasons))
+
+    # 4. Limit: the output limiter, always, as the last stage before the robot ----------------------
+    def _limit(self, sensed: Sensed, decision: Decision, control: Control) -> Output:
+        status, dt_s = decision.status, sensed.dt_s
         limited = limit_command(
-            raw,
+            control.raw_rad_s,
             self._previous_command,
             dt_s,
-            joint_positions,
-            jacobian,
-            effector_pose.position,
+            sensed.feedback.positions_rad,
+            sensed.jacobian_in_world,
+            sensed.effector_pose_in_world.position,
             status != "armed",
             self.output_limits,
             self._jacobian_at,
-            stop_time_left_s,
+            decision.stop_time_left_s,
         )
         command = limited.joint_velocities_rad_s
-        reasons.extend(limited.reasons)
+        reasons = limited.reasons
         if limited.non_finite:
-            self.supervisor.fault("command_non_finite", now_s, immediate=False)
+            self.supervisor.fault("command_non_finite", sensed.now_s, immediate=False)
             if "state_non_finite" in limited.reasons:
                 # The limiter cannot judge a command without a finite Jacobian and pose: ramp the
                 # previous (checked) command down in joint space instead of cutting it.
-                command = ramp_down(self._previous_command, dt_s, self.output_limits, stop_time_left_s)
+                command = ramp_down(
+                    self._previous_command, dt_s, self.output_limits, decision.stop_time_left_s
+                )
         if status in ("disarmed", "fault"):
             command = np.zeros(self.model.joint_count)
         elif status == "stopping":
-            cut = input_cut_reason(self.mode, frame, inputs.body_age_limits, inputs.joystick_age_limits)
-            if cut is not None and np.any(command):
+            inputs = self.config.inputs
+            cut = input_cut_reason(
+                self.mode, sensed.frame, inputs.body_age_limits, inputs.joystick_age_limits
+            )
+            if cut is not None and command.any():
                 # The last resort: the ramp could not reach zero by the deadline within its bound.
                 self.stop_cuts += 1
                 log.warning(
@@ -256,23 +289,34 @@ class ControlPipeline:
                     cut, float(np.abs(command).max()), self.stop_cuts,
                 )  # fmt: skip
                 command = np.zeros(self.model.joint_count)
-                reasons.append("stop_cut")
+                reasons = (*reasons, "stop_cut")
+        return Output(command, tuple(reasons), limited.condition_number)
+
+    # 5. Act and report: the robot, the end of a stop, the task, the state for every display --------
+    def _act_and_report(
+        self, sensed: Sensed, decision: Decision, control: Control, output: Output
+    ) -> StateMessage:
+        now_s = sensed.now_s
+        command = output.command_rad_s
         if not self._send(command, now_s):
             command = np.zeros(self.model.joint_count)  # nothing reached the robot this tick
-        if self.supervisor.status == "stopping" and not np.any(command):
+        if self.supervisor.status == "stopping" and not command.any():
             self.supervisor.stop_complete(now_s)
-        if status_before in ("armed", "stopping") and self.supervisor.status in ("disarmed", "fault"):
+        link_output = control.link_output
+        stopped = self.supervisor.status in ("disarmed", "fault")
+        if decision.status_before in ("armed", "stopping") and stopped:
             self._after_stop()
             link_output = self.control_law.held_output(self._effector_position_shown, stopping=False)
 
-        target = self._update_task(now_s, effector_pose.position)
+        target = self._update_task(now_s, sensed.effector_pose_in_world.position)
+        reasons = [*decision.reasons, *control.reasons, *output.reasons]
         stop_reason = self.supervisor.stop_reason
         if self.supervisor.status != "armed" and stop_reason is not None:
             reasons.append(f"{'fault' if self.supervisor.status == 'fault' else 'latched'}:{stop_reason}")
-        summary = TickSummary(self.supervisor.status, tuple(reasons), stop_reason, limited.condition_number)
+        summary = TickSummary(self.supervisor.status, tuple(reasons), stop_reason, output.condition_number)
         state = build_state(
-            now_s, self.tick, self.mode, summary, frame, link_output, self._effector_position_shown,
-            joint_positions, command, target,
+            now_s, self.tick, self.mode, summary, sensed.frame, link_output, self._effector_position_shown,
+            sensed.feedback.positions_rad, command, target,
         )  # fmt: skip
         self.tick += 1
         self.last_state = state

@@ -1,0 +1,86 @@
+"""The typed values one tick passes forward, stage to stage: sense -> decide -> control -> limit -> act.
+
+Each stage of :meth:`daemon.pipeline.ControlPipeline.step` takes the values of the stages before it and
+returns its own; none reaches back into an earlier stage's state. All poses are in the world frame W.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from adapters.base import JointFeedback
+from common.arrays import FloatArray
+from common.rotations import RigidPose
+from common.vocabulary import Status
+from daemon.control.virtual_link import LinkOutput
+from daemon.sense.input_frame import InputFrame
+
+
+@dataclass(frozen=True, slots=True)
+class Sensed:
+    """What the tick read, each input once, validated once.
+
+    Attributes:
+        now_s: the tick's daemon time [s].
+        dt_s: time since the previous tick, clamped to [0, loop.max_dt_s] [s].
+        frame: the inputs (body, joystick, buttons) through their guards.
+        feedback: the arm's last good joint reading.
+        robot_issue: why the reading cannot be trusted (``robot_error:...``, stale, non-finite), or None.
+        effector_pose_in_world: the effector's pose from the joints [m].
+        jacobian_in_world: its 6 x n Jacobian (linear rows, then angular) in W.
+    """
+
+    now_s: float
+    dt_s: float
+    frame: InputFrame
+    feedback: JointFeedback
+    robot_issue: str | None
+    effector_pose_in_world: RigidPose
+    jacobian_in_world: FloatArray
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """What the supervisor decided for this tick, after faults, reports, commands and buttons.
+
+    Attributes:
+        status_before: the status the tick started in.
+        status: the status the command is made for (``armed`` runs the control law).
+        reasons: what the inputs and the stall check report this tick (status codes).
+        stop_time_left_s: while stopping, time to the nearest input's zero deadline [s], else None.
+    """
+
+    status_before: Status
+    status: Status
+    reasons: tuple[str, ...]
+    stop_time_left_s: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    """The control law's output: the link as shown, and the servo's raw joint velocities [rad/s].
+
+    Attributes:
+        link_output: the desired point, link and joystick velocity in W.
+        raw_rad_s: the servo's command before the limiter (zero when not armed).
+        reasons: what acted in the law (``link_holding``, ``target_workspace:z_max``, ``speed_limited``).
+    """
+
+    link_output: LinkOutput
+    raw_rad_s: FloatArray
+    reasons: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Output:
+    """The command that leaves the limiter, always finite, and what the limiter did.
+
+    Attributes:
+        command_rad_s: the joint velocities to send [rad/s].
+        reasons: every limit stage that acted, in order, and a stop cut.
+        condition_number: of the Jacobian; inf when singular or not trusted.
+    """
+
+    command_rad_s: FloatArray
+    reasons: tuple[str, ...]
+    condition_number: float
