@@ -4,7 +4,7 @@
 
 loop:
   rate_hz: 200.0          # control loop rate [Hz]
-  spin_s: 0.0005          # spin this long before each tick instead of sleeping [s]
+  spin_s: 0.0001          # wake on a timerfd this long before each tick, spin the rest [s]
   max_dt_s: 0.05          # longest step the integrators accept after a late tick [s]
 
 control:

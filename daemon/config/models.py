@@ -38,7 +38,10 @@ RobotModelName = Literal["gen3", "jaco2"]
 class LoopConfig(StrictModel):
     rate_hz: float = Field(200.0, ge=10.0, le=2000.0, description="control loop rate [Hz]")
     spin_s: float = Field(
-        0.0005, ge=0.0, le=0.005, description="spin this long before each tick instead of sleeping [s]"
+        0.0001,
+        ge=0.0,
+        le=0.005,
+        description="the loop wakes on a timerfd this long before each tick and spins the rest [s]",
     )
     max_dt_s: float = Field(
         0.05, gt=0.0, le=0.5, description="longest step the integrators accept after a late tick [s]"
