@@ -1,6 +1,6 @@
 # bodylink: two commands do all the set-up.
 #   make run   create .venv if needed, install, start the daemon on the loopback backend (real time)
-#   make test  the same set-up, then lint, type-check and the whole test suite
+#   make test  the same set-up, then lint (ruff, import contracts), type-check and the whole test suite
 #
 # System packages: none for the loopback backend. The test suite uses systemd-analyze (Debian: systemd)
 # to verify scripts/bodylink.service and skips that one test, saying so, where it is absent; .ci/run
