@@ -222,9 +222,10 @@ def test_unit_keeps_the_device_and_the_network_reachable() -> None:
         assert key not in service, key
     families = service["RestrictAddressFamilies"][0].split()
     assert {"AF_UNIX", "AF_INET", "AF_INET6"} <= set(families)
-    # Real-time scheduling is documented but off.
-    assert "CPUSchedulingPolicy" not in service
-    assert any(line.startswith("#CPUSchedulingPolicy=") for line in UNIT.read_text().splitlines())
+    # Real-time scheduling is on (the loop spins only loop.spin_s a tick), below the kernel's IRQ threads.
+    assert service["CPUSchedulingPolicy"] == ["fifo"]
+    assert 1 <= int(service["CPUSchedulingPriority"][0]) < 50
+    assert "RestrictRealtime" not in service
 
 
 def test_unit_group_matches_the_udev_rule() -> None:
@@ -236,7 +237,7 @@ def test_unit_group_matches_the_udev_rule() -> None:
 def test_safety_relevant_lines_are_explained() -> None:
     safety_keys = (
         "Type=", "NotifyAccess=", "WatchdogSec=", "Restart=", "StartLimitBurst=", "StartLimitIntervalSec=",
-        "TimeoutStopSec=", "KillMode=", "KillSignal=", "SupplementaryGroups=", "#CPUSchedulingPolicy=",
+        "TimeoutStopSec=", "KillMode=", "KillSignal=", "SupplementaryGroups=", "CPUSchedulingPolicy=",
     )  # fmt: skip
     for key in safety_keys:
         paragraph = next(p for p in _paragraphs(UNIT.read_text()) if any(line.startswith(key) for line in p))
