@@ -22,8 +22,15 @@ from adapters.joystick_mapping import JoystickMappingConfig
 from adapters.loopback.config import SimulatedOperatorConfig
 from adapters.loopback.fake_robot import FakeRobot
 from apps.participant.operator import SimulatedOperator
-from apps.participant.thorax import Posture, Stance, tip_jacobian, tip_jacobian_numeric
-from common.rotations import RigidPose, matrix_to_axis_angle
+from apps.participant.thorax import (
+    Posture,
+    Stance,
+    ThoraxKinematics,
+    marker_pose,
+    tip_jacobian,
+    tip_jacobian_numeric,
+)
+from common.rotations import RigidPose, matrix_to_axis_angle, quat_to_matrix
 from common.vocabulary import ControlMode, Status
 from daemon.clock import SimulatedClock
 from daemon.config.models import Config
@@ -334,3 +341,21 @@ def test_the_tip_jacobian_is_the_derivative_of_the_marker_pose(
         tip_jacobian_numeric(stance, trunk, np.array(link)),
         atol=1e-8,
     )
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    posture=st.tuples(*(st.floats(-1.5, 1.5) for _ in range(3)), st.floats(-0.3, 0.3)),
+    facing_deg=st.floats(-180.0, 180.0),
+)
+def test_the_float_marker_pose_is_the_matrix_one(
+    posture: tuple[float, float, float, float], facing_deg: float
+) -> None:
+    """The operator's per-step marker pose (plain floats, quaternions) against :func:`marker_pose`."""
+    angle = np.deg2rad(facing_deg)
+    stance = Stance.facing(np.array([0.1, -0.2, 1.3]), np.array([np.cos(angle), np.sin(angle), 0.9]))
+    reference = marker_pose(stance, Posture(*posture))
+    position, quat_xyzw = ThoraxKinematics(stance).marker(*posture)
+    assert_allclose(position, reference.position, atol=1e-12)
+    assert_allclose(quat_to_matrix(quat_xyzw), reference.rotation, atol=1e-12)
+    assert quat_xyzw[3] >= 0.0

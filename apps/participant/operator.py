@@ -21,11 +21,15 @@ link, target), with a visuomotor delay. What it does:
   presses ``gain`` through every gain of the list and on to its choice (seeded), then ``keep``s it.
 
 Speeds are bounded, movements are smoothed (first order), and the whole run is deterministic for a
-seed. The operator's own dynamics advance on a fixed 5 ms step, independent of the loop rate.
+seed. The operator's own dynamics advance on a fixed 5 ms step, independent of the loop rate: at each
+step it perceives, decides and moves (a 200 Hz human model). The per-step arithmetic is on plain
+floats (3- and 4-vectors, the 3 x 3 solve in closed form), where numpy's per-call overhead would
+cost more than the arithmetic; the loopback daemon evaluates it every tick.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,18 +39,27 @@ import numpy as np
 from adapters.base import JoystickSample, PoseSample
 from adapters.joystick_mapping import JoystickMappingConfig, axes_matrix
 from adapters.loopback.config import SimulatedOperatorConfig
-from apps.participant.thorax import Posture, Stance, Sway, marker_pose, tip_jacobian
+from apps.participant.thorax import Floats3, Floats4, Stance, Sway, ThoraxKinematics
 from protocol.session import SessionMessage
 from protocol.state import StateMessage
 
 STEP_S = 0.005
 SMOOTHING_S = 0.12  # time constant of the trunk's and hand's motor response [s]
+SMOOTHING_ALPHA = 1.0 - math.exp(-STEP_S / SMOOTHING_S)  # the first-order response over one step
 SETTLED_RATE = 0.05  # posture rate under which the body is "settled" [rad/s]
-POSTURE_LIMITS = np.array([0.8, 0.5, 0.4])  # yaw, pitch, roll bounds [rad]
+POSTURE_LIMITS = (0.8, 0.5, 0.4)  # yaw, pitch, roll bounds [rad]
+DLS_DAMPING = 1e-4  # added to the body's least-squares Gram matrix: bounded rates near singular postures
 ARM_RETRY_S = 0.5  # how often the participant asks again while the daemon refuses to arm [s]
 PRACTICE_REACH_M = 0.06  # familiarisation: practice points within this of where the arm started [m]
 PRACTICE_POINT_S = 2.0  # ... a new one this often [s]
 SESSION_STREAM = 9  # the session choices' own random stream: the reaching draws stay as outside sessions
+_NO_RATE: Floats4 = (0.0, 0.0, 0.0, 0.0)
+_NO_DEFLECTION: Floats3 = (0.0, 0.0, 0.0)
+
+
+def _clip(value: float, bound: float) -> float:
+    """``value`` within ``[-bound, bound]``."""
+    return -bound if value < -bound else bound if value > bound else value
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,7 +85,7 @@ class _Practice:
     presses_needed: int
     interval_s: float
     next_action_s: float
-    point: np.ndarray
+    point: Floats3
     point_count: int = 0
     point_until_s: float = 0.0
     presses: int = 0
@@ -101,11 +114,16 @@ class SimulatedOperator:
         self._has_been_armed = False
         self._rng = np.random.default_rng(config.seed)
         self._sway = Sway(self._rng, config.sway_rad, config.sway_m)
-        self._device_to_world = axes_matrix(joystick_mapping.axes_in_world)
+        # The learned mapping, from world axes back to the device's: rows of its transpose.
+        world_to_device = axes_matrix(joystick_mapping.axes_in_world).T
+        self._world_to_device: tuple[Floats3, Floats3, Floats3] = tuple(  # type: ignore[assignment]
+            (float(row[0]), float(row[1]), float(row[2])) for row in world_to_device
+        )
         self._stance: Stance | None = None
-        self._posture = np.zeros(4)
-        self._posture_rate = np.zeros(4)
-        self._deflection = np.zeros(3)
+        self._thorax: ThoraxKinematics | None = None
+        self._posture = [0.0, 0.0, 0.0, 0.0]  # yaw, pitch, roll [rad], step [m]
+        self._posture_rate = [0.0, 0.0, 0.0, 0.0]  # [rad/s, m/s]
+        self._deflection = [0.0, 0.0, 0.0]
         self._t_s: float | None = None
         self._seen: deque[StateMessage] = deque(maxlen=2048)
         self._target_index: int | None = None
@@ -143,6 +161,7 @@ class SimulatedOperator:
             effector = np.array(state.effector_position_in_world)
             marker = effector + np.array(self.config.thorax_offset_from_effector_m)
             self._stance = Stance.facing(marker, effector)
+            self._thorax = ThoraxKinematics(self._stance)
             self._t_s = state.t
         self._seen.append(state)
         self._maybe_arm(state)
@@ -193,11 +212,11 @@ class SimulatedOperator:
             interval_s = plan.familiarisation_s / (needed + 1)
             center = np.array(state.effector_position_in_world)
             practice = self._practice = _Practice(
-                state.t, center, choice, needed, interval_s, state.t + interval_s, center.copy()
+                state.t, center, choice, needed, interval_s, state.t + interval_s, _floats3(center)
             )
         if state.t >= practice.point_until_s:
             offset = self._session_rng.uniform(-1.0, 1.0, 3) * PRACTICE_REACH_M
-            practice.point = practice.center + offset
+            practice.point = _floats3(practice.center + offset)
             practice.point_count += 1
             practice.point_until_s = state.t + PRACTICE_POINT_S
         if practice.kept or state.t < practice.next_action_s:
@@ -213,11 +232,11 @@ class SimulatedOperator:
         submit("gain", None, "simulated_operator")
         practice.presses += 1
 
-    def _aim(self, state: StateMessage) -> tuple[int, np.ndarray] | None:
+    def _aim(self, state: StateMessage) -> tuple[int, Floats3] | None:
         """The target index and position the participant reaches for: the shown target, or in a
         familiarisation its practice point (negative indices)."""
         if state.target is not None:
-            return state.target.index, np.array(state.target.position_in_world)
+            return state.target.index, state.target.position_in_world
         practice = self._practice
         session = self._session
         if practice is not None and session is not None and session.phase == "familiarisation":
@@ -228,15 +247,22 @@ class SimulatedOperator:
     def body_pose(self, now_s: float) -> PoseSample | None:
         """Thorax marker pose at ``now_s``, or None before the participant has arrived."""
         self._advance(now_s)
-        if self._stance is None:
+        thorax = self._thorax
+        if thorax is None:
             return None
-        pose = marker_pose(self._stance, Posture.from_array(self._posture), self._sway.at(now_s))
-        return PoseSample(pose.position, pose.quat_xyzw, receive_time_s=now_s)
+        yaw, pitch, roll, step = self._posture
+        sway_yaw, sway_pitch, sway_roll, sway_step = self._sway.values_at(now_s)
+        position, quat_xyzw = thorax.marker(
+            yaw + sway_yaw, pitch + sway_pitch, roll + sway_roll, step + sway_step
+        )
+        return PoseSample(np.array(position), np.array(quat_xyzw), receive_time_s=now_s)
 
     def joystick(self, now_s: float) -> JoystickSample:
         """Joystick deflection in device axes at ``now_s`` (zero while the hand rests)."""
         self._advance(now_s)
-        return JoystickSample(np.clip(self._deflection, -1.0, 1.0), (False, False), receive_time_s=now_s)
+        x, y, z = self._deflection
+        deflection = np.array((_clip(x, 1.0), _clip(y, 1.0), _clip(z, 1.0)))
+        return JoystickSample(deflection, (False, False), receive_time_s=now_s)
 
     # Behaviour ---------------------------------------------------------------------------
     def _advance(self, now_s: float) -> None:
@@ -255,9 +281,9 @@ class SimulatedOperator:
         return first if first is not None and first.t <= visible_before_s else None
 
     def _update(self, t_s: float) -> None:
+        """One 5 ms step: perceive, decide, and move (first-order motor response, bounded posture)."""
         state = self._perceived(t_s)
-        wanted_rate = np.zeros(4)
-        wanted_deflection = np.zeros(3)
+        wanted_rate, wanted_deflection = _NO_RATE, _NO_DEFLECTION
         aim = None if state is None else self._aim(state)
         if state is not None and aim is not None:
             index, position = aim
@@ -267,45 +293,81 @@ class SimulatedOperator:
                 self._react_at_s = t_s + float(self._rng.uniform(low, high))
                 self._settled_since_s = None
             if t_s >= self._react_at_s:
-                error = position - np.array(state.desired_position_in_world)
+                desired = state.desired_position_in_world
+                error = (position[0] - desired[0], position[1] - desired[1], position[2] - desired[2])
                 wanted_rate, wanted_deflection = self._decide(state, error, t_s)
-        alpha = 1.0 - np.exp(-STEP_S / SMOOTHING_S)
-        self._posture_rate += alpha * (wanted_rate - self._posture_rate)
-        self._deflection += alpha * (wanted_deflection - self._deflection)
-        self._posture = self._posture + self._posture_rate * STEP_S
-        self._posture[:3] = np.clip(self._posture[:3], -POSTURE_LIMITS, POSTURE_LIMITS)
-        step_range = self.config.body_step_range_m
-        self._posture[3] = float(np.clip(self._posture[3], -step_range, step_range))
+        alpha = SMOOTHING_ALPHA
+        posture, rate, deflection = self._posture, self._posture_rate, self._deflection
+        for i in range(4):
+            rate[i] += alpha * (wanted_rate[i] - rate[i])
+            posture[i] += rate[i] * STEP_S
+        for i in range(3):
+            deflection[i] += alpha * (wanted_deflection[i] - deflection[i])
+            posture[i] = _clip(posture[i], POSTURE_LIMITS[i])
+        posture[3] = _clip(posture[3], self.config.body_step_range_m)
 
-    def _decide(self, state: StateMessage, error: np.ndarray, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    def _decide(self, state: StateMessage, error: Floats3, t_s: float) -> tuple[Floats4, Floats3]:
         """Posture rate [rad/s, m/s] and joystick deflection wanted for the perceived error [m]."""
         mode = state.mode
-        rate = np.zeros(4)
-        deflection = np.zeros(3)
-        if mode in ("body", "dual") and self._stance is not None:
+        rate, deflection = _NO_RATE, _NO_DEFLECTION
+        if mode in ("body", "dual") and self._thorax is not None:
             # Dual mode: the participants turned but did not step; the joystick did the depth.
             step_weight = 0.3 if mode == "body" else 0.0
             gain = self.config.body_gain_per_s * (1.0 if self._settled_since_s is None else 0.5)
-            rate = self._body_rate(self._stance, np.array(state.link_in_body), error * gain, step_weight)
-            moving = float(np.max(np.abs(self._posture_rate[:3]))) > SETTLED_RATE
+            tip_velocity = (error[0] * gain, error[1] * gain, error[2] * gain)
+            rate = self._body_rate(self._thorax, state.link_in_body, tip_velocity, step_weight)
+            posture_rate = self._posture_rate
+            moving = max(abs(posture_rate[0]), abs(posture_rate[1]), abs(posture_rate[2])) > SETTLED_RATE
             if not moving and self._settled_since_s is None and t_s - self._react_at_s > 0.3:
                 self._settled_since_s = t_s
         if mode == "joystick" or (mode == "dual" and self._settled_since_s is not None):
-            push = np.clip(error / self.config.joystick_full_deflection_error_m, -1.0, 1.0)
-            deflection = np.clip(self._device_to_world.T @ push, -1.0, 1.0)
+            full_m = self.config.joystick_full_deflection_error_m
+            push = (
+                _clip(error[0] / full_m, 1.0),
+                _clip(error[1] / full_m, 1.0),
+                _clip(error[2] / full_m, 1.0),
+            )
+            deflection = tuple(  # type: ignore[assignment]
+                _clip(a * push[0] + b * push[1] + c * push[2], 1.0) for a, b, c in self._world_to_device
+            )
         return rate, deflection
 
     def _body_rate(
-        self, stance: Stance, link_in_body: np.ndarray, tip_velocity: np.ndarray, step_weight: float
-    ) -> np.ndarray:
-        """Weighted damped least squares from a wanted tip velocity to a posture rate, bounded."""
-        jacobian = tip_jacobian(stance, Posture.from_array(self._posture), link_in_body)
-        weights = np.diag([1.0, 1.0, 1.0, step_weight])
-        gram = jacobian @ weights @ jacobian.T + 1e-4 * np.eye(3)
-        rate = weights @ jacobian.T @ np.linalg.solve(gram, tip_velocity)
+        self, thorax: ThoraxKinematics, link_in_body: Floats3, tip_velocity: Floats3, step_weight: float
+    ) -> Floats4:
+        """Weighted damped least squares from a wanted tip velocity [m/s] to a posture rate, bounded.
+
+        ``rate = W J^T (J W J^T + d I)^-1 v`` with ``W = diag(1, 1, 1, step_weight)``; the 3 x 3
+        symmetric system is solved by its adjugate (positive definite: the damping ``d`` > 0).
+        """
+        yaw, pitch, roll, _ = self._posture
+        rows = thorax.tip_jacobian(yaw, pitch, roll, link_in_body)
+        (j00, j01, j02, j03), (j10, j11, j12, j13), (j20, j21, j22, j23) = rows
+        w, d = step_weight, DLS_DAMPING
+        # The Gram matrix J W J^T + d I (symmetric: six entries).
+        g00 = j00 * j00 + j01 * j01 + j02 * j02 + w * j03 * j03 + d
+        g01 = j00 * j10 + j01 * j11 + j02 * j12 + w * j03 * j13
+        g02 = j00 * j20 + j01 * j21 + j02 * j22 + w * j03 * j23
+        g11 = j10 * j10 + j11 * j11 + j12 * j12 + w * j13 * j13 + d
+        g12 = j10 * j20 + j11 * j21 + j12 * j22 + w * j13 * j23
+        g22 = j20 * j20 + j21 * j21 + j22 * j22 + w * j23 * j23 + d
+        # Its cofactors (the adjugate, symmetric too) and determinant: x = adj v / det.
+        c00, c01, c02 = g11 * g22 - g12 * g12, g02 * g12 - g01 * g22, g01 * g12 - g02 * g11
+        c11, c12, c22 = g00 * g22 - g02 * g02, g01 * g02 - g00 * g12, g00 * g11 - g01 * g01
+        vx, vy, vz = tip_velocity
+        inverse_det = 1.0 / (g00 * c00 + g01 * c01 + g02 * c02)
+        x = (c00 * vx + c01 * vy + c02 * vz) * inverse_det
+        y = (c01 * vx + c11 * vy + c12 * vz) * inverse_det
+        z = (c02 * vx + c12 * vy + c22 * vz) * inverse_det
         angular_limit = self.config.body_angular_speed_limit_rad_s
-        rate[:3] = np.clip(rate[:3], -angular_limit, angular_limit)
-        rate[3] = float(
-            np.clip(rate[3], -self.config.body_step_speed_limit_m_s, self.config.body_step_speed_limit_m_s)
+        step_limit = self.config.body_step_speed_limit_m_s
+        return (
+            _clip(j00 * x + j10 * y + j20 * z, angular_limit),
+            _clip(j01 * x + j11 * y + j21 * z, angular_limit),
+            _clip(j02 * x + j12 * y + j22 * z, angular_limit),
+            _clip(w * (j03 * x + j13 * y + j23 * z), step_limit),
         )
-        return np.asarray(rate, dtype=np.float64)
+
+
+def _floats3(values: np.ndarray) -> Floats3:
+    return float(values[0]), float(values[1]), float(values[2])

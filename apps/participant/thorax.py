@@ -5,6 +5,11 @@ The paper chose the thorax because it "presents limited translation motions": th
 rotates (twist about the vertical, lean forward/back and sideways about the lower back), and the
 participant may put one foot forward or back. These functions are pure: the posture is four numbers
 (:class:`Posture`) and time enters only through the sway.
+
+The simulated participant evaluates the marker pose and the tip Jacobian every 5 ms step, so
+:class:`ThoraxKinematics` does it in plain float arithmetic on tuples (numpy's per-call overhead
+on 3-vectors costs more than the arithmetic), with the stance's constants computed once;
+:func:`marker_pose` (matrix products) is the reference it is tested against.
 """
 
 from __future__ import annotations
@@ -14,7 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.rotations import Mat3, RigidPose, Vec3
+from common.rotations import Mat3, RigidPose, Vec3, matrix_to_quat
+
+Floats3 = tuple[float, float, float]
+Floats4 = tuple[float, float, float, float]
 
 PIVOT_BELOW_MARKER_M = 0.35  # lumbar pivot to sternum marker, a typical adult trunk
 
@@ -103,43 +111,44 @@ class Sway:
     """
 
     def __init__(self, rng: np.random.Generator, amplitude_rad: float, amplitude_m: float) -> None:
-        self._frequencies_hz = rng.uniform(0.1, 0.5, size=(4, 2))
-        self._phases_rad = rng.uniform(0.0, 2.0 * np.pi, size=(4, 2))
-        self._amplitudes = np.array([amplitude_rad, amplitude_rad, amplitude_rad, amplitude_m]) / 2.0
+        frequencies_hz = rng.uniform(0.1, 0.5, size=(4, 2))
+        phases_rad = rng.uniform(0.0, 2.0 * np.pi, size=(4, 2))
+        amplitudes = (amplitude_rad / 2.0, amplitude_rad / 2.0, amplitude_rad / 2.0, amplitude_m / 2.0)
+        # Per degree of freedom: (amplitude, angular frequency [rad/s] and phase [rad] of each wave).
+        self._waves = tuple(
+            (
+                amplitudes[i],
+                2.0 * math.pi * float(frequencies_hz[i, 0]),
+                float(phases_rad[i, 0]),
+                2.0 * math.pi * float(frequencies_hz[i, 1]),
+                float(phases_rad[i, 1]),
+            )
+            for i in range(4)
+        )
+
+    def values_at(self, t_s: float) -> Floats4:
+        """The sway (yaw, pitch, roll [rad], step [m]) at time ``t_s`` [s]."""
+        yaw, pitch, roll, step = (
+            amplitude * (math.sin(omega_a * t_s + phase_a) + math.sin(omega_b * t_s + phase_b))
+            for amplitude, omega_a, phase_a, omega_b, phase_b in self._waves
+        )
+        return yaw, pitch, roll, step
 
     def at(self, t_s: float) -> Posture:
         """The sway posture at time ``t_s`` [s]."""
-        waves = np.sin(2.0 * np.pi * self._frequencies_hz * t_s + self._phases_rad).sum(axis=1)
-        return Posture.from_array(waves * self._amplitudes)
+        return Posture(*self.values_at(t_s))
 
 
 def tip_jacobian(stance: Stance, posture: Posture, link_in_body: Vec3) -> np.ndarray:
     """3 x 4 Jacobian of the link tip position in W with respect to (yaw, pitch, roll, step).
 
-    A participant's learned sense of how turning and leaning move the displayed point. In closed
-    form: the tip is ``pivot + R0 Rz(yaw) Ry(pitch) Rx(roll) (m + l) + R0 (step, 0, 0)`` with ``m``
-    the marker above the pivot and ``l`` the link, both in body axes, so each angle's column is
-    ``R0`` times the rotation with that factor differentiated, applied to ``m + l``
-    (:func:`tip_jacobian_numeric` is the finite-difference check).
+    A participant's learned sense of how turning and leaning move the displayed point
+    (:meth:`ThoraxKinematics.tip_jacobian`; :func:`tip_jacobian_numeric` is the finite-difference
+    check).
     """
-    cy, sy = math.cos(posture.yaw_rad), math.sin(posture.yaw_rad)
-    cp, sp = math.cos(posture.pitch_rad), math.sin(posture.pitch_rad)
-    cr, sr = math.cos(posture.roll_rad), math.sin(posture.roll_rad)
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    d_rz = np.array([[-sy, -cy, 0.0], [cy, -sy, 0.0], [0.0, 0.0, 0.0]])
-    d_ry = np.array([[-sp, 0.0, cp], [0.0, 0.0, 0.0], [-cp, 0.0, -sp]])
-    d_rx = np.array([[0.0, 0.0, 0.0], [0.0, -sr, -cr], [0.0, cr, -sr]])
-    lever_in_body = np.array([0.0, 0.0, PIVOT_BELOW_MARKER_M]) + np.asarray(link_in_body, dtype=np.float64)
-    r0 = stance.neutral_marker_in_world.rotation
-    columns = (
-        r0 @ (d_rz @ (ry @ (rx @ lever_in_body))),
-        r0 @ (rz @ (d_ry @ (rx @ lever_in_body))),
-        r0 @ (rz @ (ry @ (d_rx @ lever_in_body))),
-        r0[:, 0],
-    )
-    return np.column_stack(columns)
+    link = (float(link_in_body[0]), float(link_in_body[1]), float(link_in_body[2]))
+    kinematics = ThoraxKinematics(stance)
+    return np.array(kinematics.tip_jacobian(posture.yaw_rad, posture.pitch_rad, posture.roll_rad, link))
 
 
 def tip_jacobian_numeric(
@@ -155,3 +164,95 @@ def tip_jacobian_numeric(
         minus = marker_pose(stance, Posture.from_array(base - delta)).transform_point(link_in_body)
         columns.append((plus - minus) / (2.0 * step))
     return np.column_stack(columns)
+
+
+def _rotate(rows: tuple[Floats3, Floats3, Floats3], v: Floats3) -> Floats3:
+    """``rows @ v`` for a 3 x 3 matrix given by its rows."""
+    (a, b, c), (d, e, f), (g, h, i) = rows
+    x, y, z = v
+    return a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z
+
+
+class ThoraxKinematics:
+    """:func:`marker_pose` and :func:`tip_jacobian` of one stance, in plain floats.
+
+    Args:
+        stance: where the participant stands (its rotation ``R0`` and pivot are kept as floats).
+    """
+
+    def __init__(self, stance: Stance) -> None:
+        neutral = stance.neutral_marker_in_world
+        r0 = neutral.rotation
+        self._r0: tuple[Floats3, Floats3, Floats3] = tuple(  # type: ignore[assignment]
+            (float(row[0]), float(row[1]), float(row[2])) for row in r0
+        )
+        pivot = neutral.position - r0[:, 2] * PIVOT_BELOW_MARKER_M
+        self._pivot: Floats3 = (float(pivot[0]), float(pivot[1]), float(pivot[2]))
+        self._forward: Floats3 = (self._r0[0][0], self._r0[1][0], self._r0[2][0])  # R0's x: the step
+        x, y, z, w = (float(value) for value in matrix_to_quat(r0))
+        self._quat0: Floats4 = (x, y, z, w)
+
+    def marker(
+        self, yaw_rad: float, pitch_rad: float, roll_rad: float, step_m: float
+    ) -> tuple[Floats3, Floats4]:
+        """Marker position in W [m] and orientation (quaternion x, y, z, w with w >= 0) of a posture.
+
+        The orientation is ``q0 * qz(yaw) * qy(pitch) * qx(roll)``; the marker sits
+        :data:`PIVOT_BELOW_MARKER_M` along its own z above the pivot, plus the step along R0's x.
+        """
+        cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+        cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+        cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+        # The closed form of qz * qy * qx (the relative rotation, body axes).
+        bx = sr * cp * cy - cr * sp * sy
+        by = cr * sp * cy + sr * cp * sy
+        bz = cr * cp * sy - sr * sp * cy
+        bw = cr * cp * cy + sr * sp * sy
+        ax, ay, az, aw = self._quat0
+        x = aw * bx + ax * bw + ay * bz - az * by
+        y = aw * by - ax * bz + ay * bw + az * bx
+        z = aw * bz + ax * by - ay * bx + az * bw
+        w = aw * bw - ax * bx - ay * by - az * bz
+        if w < 0.0:
+            x, y, z, w = -x, -y, -z, -w
+        # The marker's own z axis in W (third column of the rotation of the quaternion).
+        lever = PIVOT_BELOW_MARKER_M
+        (px, py, pz), (fx, fy, fz) = self._pivot, self._forward
+        position = (
+            px + lever * 2.0 * (x * z + w * y) + step_m * fx,
+            py + lever * 2.0 * (y * z - w * x) + step_m * fy,
+            pz + lever * (1.0 - 2.0 * (x * x + y * y)) + step_m * fz,
+        )
+        return position, (x, y, z, w)
+
+    def tip_jacobian(
+        self, yaw_rad: float, pitch_rad: float, roll_rad: float, link_in_body: Floats3
+    ) -> tuple[Floats4, Floats4, Floats4]:
+        """Rows of the 3 x 4 Jacobian of the link tip in W with respect to (yaw, pitch, roll, step).
+
+        The tip is ``pivot + R0 Rz(yaw) Ry(pitch) Rx(roll) (m + l) + R0 (step, 0, 0)`` with ``m``
+        the marker above the pivot and ``l`` the link, both in body axes. Each angle turns the
+        lever ``u = Rrel (m + l)`` about its own axis in body axes (z; ``Rz y``; ``Rz Ry x``), so
+        its column is ``R0 (axis x u)``; the step's column is R0's x.
+        """
+        cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+        cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+        cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+        lx, ly, lz = link_in_body
+        lz += PIVOT_BELOW_MARKER_M
+        # u = Rz(yaw) Ry(pitch) Rx(roll) (m + l), the rows of posture_rotation.
+        ux = cy * cp * lx + (cy * sp * sr - sy * cr) * ly + (cy * sp * cr + sy * sr) * lz
+        uy = sy * cp * lx + (sy * sp * sr + cy * cr) * ly + (sy * sp * cr - cy * sr) * lz
+        uz = -sp * lx + cp * sr * ly + cp * cr * lz
+        # Axes of yaw (0, 0, 1), pitch (-sy, cy, 0) and roll (cy cp, sy cp, -sp), crossed with u.
+        r0 = self._r0
+        yaw = _rotate(r0, (-uy, ux, 0.0))
+        pitch = _rotate(r0, (cy * uz, sy * uz, -sy * uy - cy * ux))
+        ax, ay, az = cy * cp, sy * cp, -sp
+        roll = _rotate(r0, (ay * uz - az * uy, az * ux - ax * uz, ax * uy - ay * ux))
+        fx, fy, fz = self._forward
+        return (
+            (yaw[0], pitch[0], roll[0], fx),
+            (yaw[1], pitch[1], roll[1], fy),
+            (yaw[2], pitch[2], roll[2], fz),
+        )
