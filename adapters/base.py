@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Generic, Protocol, TypeVar, runtime_checkable
 
 from common.arrays import FloatArray
+from common.errors import BodylinkError
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,11 +94,11 @@ class RobotDescription:
         return len(self.velocity_limits_rad_s)
 
 
-class AdapterError(Exception):
+class AdapterError(BodylinkError):
     """Base of every adapter error; ``adapter`` names the adapter kind (for example ``natnet``)."""
 
     def __init__(self, adapter: str, message: str) -> None:
-        super().__init__(f"{adapter}: {message}")
+        super().__init__(f"{adapter}: {message}", adapter=adapter)
         self.adapter = adapter
 
 

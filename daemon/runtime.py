@@ -23,6 +23,7 @@ import numpy as np
 
 from adapters import registry
 from adapters.base import AdapterError, RobotDescription
+from common.errors import BodylinkError
 from daemon.act.bounded_call import call_with_timeout
 from daemon.clock import Clock
 from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest
@@ -50,12 +51,14 @@ SHUTDOWN_STOP_LIMIT_S = 1.0  # a controlled stop at shutdown that takes longer i
 ROBOT_CLOSE_LIMIT_S = 2.0  # longest wait for the robot adapter to close (inside TimeoutStopSec=5s)
 
 
-class StartupError(RuntimeError):
+class StartupError(BodylinkError, RuntimeError):
     """One or more adapters could not start; ``problems`` has one line per slot."""
 
     def __init__(self, problems: list[str]) -> None:
         self.problems = problems
-        super().__init__("cannot start:\n" + "\n".join(f"  - {problem}" for problem in problems))
+        super().__init__(
+            "cannot start:\n" + "\n".join(f"  - {problem}" for problem in problems), problems=problems
+        )
 
 
 def robot_description(config: Config, model: RobotModel) -> RobotDescription:

@@ -29,6 +29,8 @@ from typing import Annotated, Any, Literal, TypeVar, Union, get_args, get_origin
 from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError
 from pydantic_core import ErrorDetails, PydanticCustomError
 
+from common.errors import BodylinkError
+
 MAX_PAYLOAD_BYTES = 64 * 1024
 """Larger payloads are rejected before parsing: a pose or sample message is about 200 bytes."""
 QUAT_NORM_TOLERANCE = 0.01
@@ -127,7 +129,7 @@ def _describe(errors: Sequence[ErrorDetails], shown: int = 3) -> str:
     return "; ".join(parts) + more
 
 
-class CodecError(ValueError):
+class CodecError(BodylinkError, ValueError):
     """A payload a decoder refused.
 
     Attributes:

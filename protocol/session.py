@@ -24,6 +24,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.errors import BodylinkError
 from common.vocabulary import ControlMode
 from protocol.codec import decode_bounded
 
@@ -33,7 +34,7 @@ Phase = Literal["familiarisation", "rest", "trial", "done"]
 Vector3 = tuple[float, float, float]
 
 
-class SessionCodecError(ValueError):
+class SessionCodecError(BodylinkError, ValueError):
     """A payload that is not a valid :class:`SessionMessage` (malformed, oversized, non-finite, ...)."""
 
 

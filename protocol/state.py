@@ -10,6 +10,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.errors import BodylinkError
 from common.vocabulary import ControlMode, Status
 from protocol.codec import decode_bounded
 
@@ -19,7 +20,7 @@ Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]
 
 
-class StateCodecError(ValueError):
+class StateCodecError(BodylinkError, ValueError):
     """A payload that is not a valid :class:`StateMessage` (malformed, oversized, non-finite, ...)."""
 
 

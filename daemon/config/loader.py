@@ -17,16 +17,19 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from common.errors import BodylinkError
 from daemon.config.models import Config
 
 
-class ConfigError(Exception):
+class ConfigError(BodylinkError):
     """A config that cannot be used; ``problems`` holds one line per problem."""
 
     def __init__(self, source: str, problems: list[str]) -> None:
         self.source = source
         self.problems = problems
-        super().__init__("\n".join(f"{source}: {problem}" for problem in problems))
+        super().__init__(
+            "\n".join(f"{source}: {problem}" for problem in problems), source=source, problems=problems
+        )
 
 
 class _StrictLoader(yaml.SafeLoader):

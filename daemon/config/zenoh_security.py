@@ -14,11 +14,12 @@ from collections.abc import Sequence
 from pydantic import Field, model_validator
 
 from common.config_base import StrictModel
+from common.errors import BodylinkError
 
 USERNAME_PATTERN = r"^[A-Za-z0-9_.@\-]+$"  # no ':' (the dictionary's separator), no whitespace
 
 
-class ZenohSecurityError(ValueError):
+class ZenohSecurityError(BodylinkError, ValueError):
     """The security section cannot be applied (a secret file is unsafe or malformed, a key refused)."""
 
 

@@ -29,6 +29,7 @@ from typing import IO
 from mcap.records import Attachment, Channel, Header, McapRecord, Message, Metadata, Schema
 from mcap.writer import Writer
 
+from common.errors import BodylinkError
 from daemon.record.reader import RecordingRead, read_recording
 from daemon.record.writer import new_writer, sync_stream
 
@@ -36,7 +37,7 @@ REPAIRED_SUFFIX = ".repaired.mcap"
 REPAIR_METADATA = "bodylink.repair"
 
 
-class RepairError(Exception):
+class RepairError(BodylinkError):
     """Nothing was written: the input holds no readable message, or the output cannot be written."""
 
 

@@ -28,6 +28,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.errors import BodylinkError
 from protocol.state import StateMessage, encode_state
 
 LOGGER = logging.getLogger("bodylink.record")
@@ -62,8 +63,12 @@ def decode_event(payload: bytes) -> EventMessage:
     return EventMessage.model_validate_json(payload)
 
 
-class RecordingOpenError(OSError):
+class RecordingOpenError(BodylinkError, OSError):
     """The recording file cannot be created or its header cannot be written; the message names the path."""
+
+    def __init__(self, errno: int | None, message: str, path: str = "") -> None:
+        OSError.__init__(self, errno, message)  # an OSError as before: errno and strerror
+        self.evidence = {"path": path, "errno": errno}
 
 
 def _open_for_writing(path: str) -> IO[bytes]:
@@ -164,7 +169,7 @@ class Recorder:
         except OSError as error:
             self._discard_stream()
             raise RecordingOpenError(
-                error.errno, f"cannot record to {self.path}: {error.strerror or error}"
+                error.errno, f"cannot record to {self.path}: {error.strerror or error}", str(self.path)
             ) from error
         self._last_flush_s = now_s()
 

@@ -24,6 +24,7 @@ from typing import Any, Literal
 
 from adapters import registry
 from adapters.loopback.config import FakeRobotConfig
+from common.errors import BodylinkError
 from daemon.clock import SimulatedClock
 from daemon.config.models import Config
 from daemon.replay.sources import Cursor, ReplayFakeArm, ReplayRobot, ReplaySource
@@ -34,7 +35,7 @@ from daemon.task.task import EventSink, FreeTeleoperation, SingleTrial, Task
 RobotChoice = Literal["recorded", "fake"]
 
 
-class ReplayError(ValueError):
+class ReplayError(BodylinkError, ValueError):
     """The recording cannot be replayed with this choice (its task is unknown, ...)."""
 
 

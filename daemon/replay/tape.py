@@ -19,6 +19,7 @@ import pydantic_core
 from mcap.records import Channel, Message
 
 from adapters.base import JointFeedback, JoystickSample, PoseSample
+from common.errors import BodylinkError
 from daemon.commands.queue import Report
 from daemon.record.channels import (
     BODY_TOPIC,
@@ -45,7 +46,7 @@ _INPUT_TOPICS = (
 )
 
 
-class TapeError(ValueError):
+class TapeError(BodylinkError, ValueError):
     """The file cannot be replayed (not a bodylink recording with inputs); the message says why."""
 
 

@@ -9,11 +9,12 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from common.errors import BodylinkError
 from daemon.config.models import ZenohConfig
 from daemon.report.zenoh_security import SessionRole, apply_security
 
 
-class ZenohError(RuntimeError):
+class ZenohError(BodylinkError, RuntimeError):
     """The Zenoh session could not be opened (for example: the listen port is taken)."""
 
 

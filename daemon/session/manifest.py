@@ -26,6 +26,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from common.errors import BodylinkError
 from daemon.config.session import SessionConfig, SessionMode
 from daemon.session.schedule import build_schedule
 
@@ -41,7 +42,7 @@ TO_DO: tuple[TrialStatus, ...] = ("pending", "aborted", "interrupted")
 """The statuses of a trial still to run: never started, aborted by the experimenter, cut by a crash."""
 
 
-class ManifestError(ValueError):
+class ManifestError(BodylinkError, ValueError):
     """A manifest that cannot be read: the message names the file and the key."""
 
 
