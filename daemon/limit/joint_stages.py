@@ -2,10 +2,18 @@
 functions: sanitising the raw command, the joint-limit margins, and the rate limit.
 
 Units: joint speeds [rad/s], accelerations [rad/s^2], times [s].
+
+Each stage is written once, on plain lists of floats (the limiter's tick works on 6 or 7 joints,
+where a numpy call costs more than the arithmetic); the public functions wrap it for arrays. The
+list code reproduces numpy's results bit for bit: the operations are the same IEEE ones, in the
+same order, and the reductions below keep numpy's rules (a NaN wins a max; ``np.maximum`` returns
+its second argument on a tie, which matters for signed zeros).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -14,6 +22,25 @@ from numpy.typing import NDArray
 from common.arrays import FloatArray
 
 BoolArray = NDArray[np.bool_]
+
+
+def max_abs(values: Sequence[float]) -> float:
+    """``np.abs(values).max()`` of a non-empty list: NaN if any value is NaN, as numpy gives."""
+    magnitudes = [abs(value) for value in values]
+    largest = max(magnitudes)
+    total = sum(magnitudes)  # NaN exactly when a magnitude is NaN (they are all >= 0)
+    return largest if total == total else math.nan
+
+
+def all_finite(values: Sequence[float]) -> bool:
+    return all(map(math.isfinite, values))
+
+
+def clip_symmetric(value: float, bound: float) -> float:
+    """``np.clip(values, -bound, bound)`` with a scalar bound >= 0, signed zeros as numpy gives them."""
+    if value < -bound:
+        return -bound
+    return bound if value > bound else value
 
 
 class SanitizedTarget(NamedTuple):
@@ -28,20 +55,28 @@ def sanitize_target(raw_rad_s: FloatArray, stopping: bool, joint_speed_rad_s: Fl
     The early uniform scaling changes nothing the later caps would not (they scale uniformly too), but keeps
     a 1e300 from overflowing the Jacobian products of the next stages.
     """
-    zeros = np.zeros_like(joint_speed_rad_s)
-    if not np.isfinite(raw_rad_s).all():
-        return SanitizedTarget(zeros, ("command_non_finite",), True)
+    raw = np.asarray(raw_rad_s, dtype=np.float64).tolist()
+    target, reasons, non_finite = sanitized(raw, stopping, np.asarray(joint_speed_rad_s).tolist())
+    return SanitizedTarget(np.array(target, dtype=np.float64), reasons, non_finite)
+
+
+def sanitized(
+    raw_rad_s: list[float], stopping: bool, joint_speed_rad_s: Sequence[float]
+) -> tuple[list[float], tuple[str, ...], bool]:
+    """:func:`sanitize_target` on lists: the target, the reasons, whether the raw command was non-finite."""
+    if not all_finite(raw_rad_s):
+        return [0.0] * len(joint_speed_rad_s), ("command_non_finite",), True
     if stopping:
-        return SanitizedTarget(zeros, (), False)
-    largest = float(np.abs(raw_rad_s).max())
+        return [0.0] * len(joint_speed_rad_s), (), False
+    largest = max(map(abs, raw_rad_s))
     if largest == 0.0:
-        return SanitizedTarget(zeros, (), False)
+        return [0.0] * len(joint_speed_rad_s), (), False
     # Divide by the largest value first: |raw| / cap itself overflows for raw near 1.8e308.
-    unit = raw_rad_s / largest
-    worst_per_unit = float((np.abs(unit) / joint_speed_rad_s).max())
+    unit = [value / largest for value in raw_rad_s]
+    worst_per_unit = max([abs(u) / cap for u, cap in zip(unit, joint_speed_rad_s, strict=True)])
     if largest * worst_per_unit > 1.0:
-        return SanitizedTarget(unit / worst_per_unit, ("joint_speed_capped",), False)
-    return SanitizedTarget(np.array(raw_rad_s, dtype=np.float64), (), False)
+        return [u / worst_per_unit for u in unit], ("joint_speed_capped",), False
+    return list(raw_rad_s), (), False
 
 
 def joint_limit_margins_rad(
@@ -58,9 +93,29 @@ def joint_limit_margins_rad(
     acts, which then needs ``w^2 / 2a`` at the stop deceleration ``a``. With this margin a joint starting
     inside its limits never passes them (tested), as long as the real tick is no longer than ``tick``.
     """
-    reachable = np.abs(previous_rad_s) + largest_acceleration_rad_s2 * tick_s
-    braking = reachable * reachable / (2.0 * stop_deceleration_rad_s2) + reachable * tick_s
-    return np.maximum(base_margin_rad, braking)
+    margins = joint_margins_rad(
+        np.asarray(previous_rad_s, dtype=np.float64).tolist(),
+        base_margin_rad, stop_deceleration_rad_s2, largest_acceleration_rad_s2, tick_s,
+    )  # fmt: skip
+    return np.array(margins, dtype=np.float64)
+
+
+def joint_margins_rad(
+    previous_rad_s: list[float],
+    base_margin_rad: float,
+    stop_deceleration_rad_s2: float,
+    largest_acceleration_rad_s2: float,
+    tick_s: float,
+) -> list[float]:
+    """:func:`joint_limit_margins_rad` on lists."""
+    growth = largest_acceleration_rad_s2 * tick_s
+    twice_deceleration = 2.0 * stop_deceleration_rad_s2
+    margins = []
+    for speed in previous_rad_s:
+        reachable = abs(speed) + growth
+        braking = reachable * reachable / twice_deceleration + reachable * tick_s
+        margins.append(base_margin_rad if base_margin_rad > braking else braking)  # np.maximum
+    return margins
 
 
 class JointLimitResult(NamedTuple):
@@ -90,14 +145,43 @@ def limit_joint_margins(
 
     Continuous joints (infinite limits) are never inside a margin.
     """
-    near_lower = joint_positions_rad <= lower_limits_rad + margins_rad
-    near_upper = joint_positions_rad >= upper_limits_rad - margins_rad
-    blocked = (near_lower & (target_rad_s < 0.0)) | (near_upper & (target_rad_s > 0.0))
-    braking = (near_lower & (previous_rad_s < 0.0)) | (near_upper & (previous_rad_s > 0.0))
-    target = np.where(blocked, 0.0, target_rad_s)
-    acting = np.flatnonzero(blocked | braking)
-    reasons = tuple(f"joint_limit:{i + 1}" for i in acting.tolist())
-    return JointLimitResult(target, near_lower | near_upper, braking, reasons)
+    arrays = (target_rad_s, previous_rad_s, joint_positions_rad, lower_limits_rad, upper_limits_rad)
+    target, inside, braking, reasons = joint_margin_stage(
+        *(np.asarray(values, dtype=np.float64).tolist() for values in (*arrays, margins_rad))
+    )
+    inside_margin, braking_joints = np.array(inside, dtype=bool), np.array(braking, dtype=bool)
+    return JointLimitResult(np.array(target, dtype=np.float64), inside_margin, braking_joints, reasons)
+
+
+def joint_margin_stage(
+    target_rad_s: list[float],
+    previous_rad_s: list[float],
+    joint_positions_rad: list[float],
+    lower_limits_rad: Sequence[float],
+    upper_limits_rad: Sequence[float],
+    margins_rad: list[float],
+) -> tuple[list[float], list[bool], list[bool], tuple[str, ...]]:
+    """:func:`limit_joint_margins` on lists: target, inside_margin, braking, reasons."""
+    target = list(target_rad_s)
+    inside = [False] * len(target)
+    braking = [False] * len(target)
+    reasons = []
+    for i, (position, lower, upper, margin) in enumerate(
+        zip(joint_positions_rad, lower_limits_rad, upper_limits_rad, margins_rad, strict=True)
+    ):
+        near_lower = position <= lower + margin
+        near_upper = position >= upper - margin
+        if not (near_lower or near_upper):
+            continue
+        inside[i] = True
+        speed, previous = target[i], previous_rad_s[i]
+        blocked = (near_lower and speed < 0.0) or (near_upper and speed > 0.0)
+        braking[i] = (near_lower and previous < 0.0) or (near_upper and previous > 0.0)
+        if blocked:
+            target[i] = 0.0
+        if blocked or braking[i]:
+            reasons.append(f"joint_limit:{i + 1}")
+    return target, inside, braking, tuple(reasons)
 
 
 def clamped_dt_s(dt_s: float, max_dt_s: float) -> float:
@@ -123,21 +207,48 @@ def limit_rate(
     Returns:
         The command [rad/s] and whether the limit acted (the target was not reached).
     """
-    delta = target_rad_s - previous_rad_s
-    free = ~braking
-    free_delta = np.where(free, delta, 0.0)
-    largest = float(np.abs(free_delta).max())
+    out, limited = rate_stage(
+        np.asarray(target_rad_s, dtype=np.float64).tolist(),
+        np.asarray(previous_rad_s, dtype=np.float64).tolist(),
+        step_s, acceleration_rad_s2, np.asarray(braking, dtype=bool).tolist(), brake_deceleration_rad_s2,
+    )  # fmt: skip
+    return np.array(out, dtype=np.float64), limited
+
+
+def rate_stage(
+    target_rad_s: list[float],
+    previous_rad_s: list[float],
+    step_s: float,
+    acceleration_rad_s2: float,
+    braking: list[bool],
+    brake_deceleration_rad_s2: float,
+) -> tuple[list[float], bool]:
+    """:func:`limit_rate` on lists."""
+    delta = [target - previous for target, previous in zip(target_rad_s, previous_rad_s, strict=True)]
+    any_braking = any(braking)
+    free_delta = delta
+    if any_braking:
+        free_delta = [0.0 if locked else d for d, locked in zip(delta, braking, strict=True)]
+    largest = max_abs(free_delta)
     reach = acceleration_rad_s2 * step_s
     limited = largest > reach
     if limited:
-        out = previous_rad_s + (reach / largest) * free_delta
-    else:
+        fraction = reach / largest
+        out = [previous + fraction * d for previous, d in zip(previous_rad_s, free_delta, strict=True)]
+    elif any_braking:
         # Reached: exactly the target (previous + (target - previous) may differ from it by an ulp).
-        out = np.where(free, target_rad_s, previous_rad_s)
-    if braking.any():
+        out = [p if locked else t for t, p, locked in zip(target_rad_s, previous_rad_s, braking, strict=True)]
+    else:
+        out = list(target_rad_s)
+    if any_braking:
         brake_reach = brake_deceleration_rad_s2 * step_s
-        brake_delta = np.clip(delta, -brake_reach, brake_reach)
-        limited = limited or bool((np.abs(delta[braking]) > brake_reach).any())
-        braked = np.where(np.abs(delta) > brake_reach, previous_rad_s + brake_delta, target_rad_s)
-        out = np.where(braking, braked, out)
+        for i, locked in enumerate(braking):
+            if not locked:
+                continue
+            d = delta[i]
+            if abs(d) > brake_reach:
+                limited = True
+                out[i] = previous_rad_s[i] + clip_symmetric(d, brake_reach)
+            else:
+                out[i] = target_rad_s[i]
     return out, limited

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -51,15 +51,21 @@ from daemon.control.robot_model import RobotModel
 from daemon.limit.joint_stages import (
     JointLimitResult,
     SanitizedTarget,
+    all_finite,
     clamped_dt_s,
     joint_limit_margins_rad,
+    joint_margin_stage,
+    joint_margins_rad,
     limit_joint_margins,
     limit_rate,
+    max_abs,
+    rate_stage,
     sanitize_target,
+    sanitized,
 )
-from daemon.limit.singularity import condition_number, limit_singularity
+from daemon.limit.singularity import finite_condition_number, limit_singularity
 from daemon.limit.stop_profile import DEADLINE_DECELERATION_BOUND_RAD_S2, stop_ramp
-from daemon.limit.workspace import limit_boundaries
+from daemon.limit.workspace import boundary_stage
 
 __all__ = [
     "Box",
@@ -123,6 +129,12 @@ class OutputLimits:
     keep_out: tuple[Box, ...]
     max_dt_s: float
     deadline_deceleration_rad_s2: float = DEADLINE_DECELERATION_BOUND_RAD_S2
+    # Derived once (the tick works on plain floats): the caps and limits as tuples, the largest
+    # acceleration of any stage.
+    _joint_speed: tuple[float, ...] = field(init=False, repr=False)
+    _lower_limits: tuple[float, ...] = field(init=False, repr=False)
+    _upper_limits: tuple[float, ...] = field(init=False, repr=False)
+    _largest_acceleration_rad_s2: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("joint_speed_rad_s", "lower_limits_rad", "upper_limits_rad"):
@@ -146,6 +158,11 @@ class OutputLimits:
             raise ValueError("1 < singularity_scale_from < singularity_halt_at must hold")
         if not 1.0 <= self.singularity_leaving_multiplier < math.inf:
             raise ValueError("singularity_leaving_multiplier must be >= 1")
+        object.__setattr__(self, "_joint_speed", tuple(self.joint_speed_rad_s.tolist()))
+        object.__setattr__(self, "_lower_limits", tuple(self.lower_limits_rad.tolist()))
+        object.__setattr__(self, "_upper_limits", tuple(self.upper_limits_rad.tolist()))
+        largest = max(self.joint_acceleration_rad_s2, self.stop_deceleration_rad_s2)
+        object.__setattr__(self, "_largest_acceleration_rad_s2", largest)
 
     @property
     def joint_count(self) -> int:
@@ -214,10 +231,26 @@ def speed_cap_scale(
 
     A non-finite speed gives 0 (the caller's finiteness check follows).
     """
-    joint_ratio = float((np.abs(joint_velocities_rad_s) / limits.joint_speed_rad_s).max())
-    twist = jacobian @ joint_velocities_rad_s
-    linear = math.sqrt(float(twist[0] ** 2 + twist[1] ** 2 + twist[2] ** 2))
-    angular = math.sqrt(float(twist[3] ** 2 + twist[4] ** 2 + twist[5] ** 2))
+    velocities = np.asarray(joint_velocities_rad_s, dtype=np.float64)
+    return _cap_scale(velocities.tolist(), velocities, jacobian, limits)
+
+
+def _norm3(x: float, y: float, z: float) -> float:
+    """``sqrt(x**2 + y**2 + z**2)`` with the power numpy's scalars use (C ``pow``, not ``x * x``)."""
+    try:
+        return math.sqrt(x**2 + y**2 + z**2)
+    except OverflowError:  # Python's float power raises where numpy's gives inf
+        return math.sqrt(float(np.float64(x) ** 2 + np.float64(y) ** 2 + np.float64(z) ** 2))
+
+
+def _cap_scale(
+    speeds_rad_s: list[float], speeds_array: FloatArray, jacobian: FloatArray, limits: OutputLimits
+) -> tuple[float, tuple[str, ...]]:
+    """:func:`speed_cap_scale` of one command given both as a list and as an array (the same values)."""
+    joint_ratio = max_abs([abs(v) / cap for v, cap in zip(speeds_rad_s, limits._joint_speed, strict=True)])
+    twist = (jacobian @ speeds_array).tolist()
+    linear = _norm3(twist[0], twist[1], twist[2])
+    angular = _norm3(twist[3], twist[4], twist[5])
     ratios = (
         (joint_ratio, "joint_speed_capped"),
         (linear / limits.cartesian_speed_m_s, "cartesian_speed_capped"),
@@ -241,16 +274,21 @@ def ramp_down(
     itself non-finite.
     """
     previous = np.asarray(previous_rad_s, dtype=np.float64)
-    if not np.all(np.isfinite(previous)):
+    speeds = previous.ravel().tolist()
+    if not all_finite(speeds):
         return np.zeros(previous.shape)
     # The rate stage toward a zero target, with no joint braking on its own: one uniform step.
     step_s = clamped_dt_s(dt_s, limits.max_dt_s)
     normal, bound = limits.stop_deceleration_rad_s2, limits.deadline_deceleration_rad_s2
-    ramp = stop_ramp(previous, step_s, stop_time_left_s, normal, bound)
-    no_braking = np.zeros(previous.shape, dtype=bool)
-    zero = np.zeros(previous.shape)
-    out, _ = limit_rate(zero, previous, step_s, ramp.deceleration_rad_s2, no_braking, 0.0)
-    return out
+    ramp = stop_ramp(speeds, step_s, stop_time_left_s, normal, bound)
+    no_braking = [False] * len(speeds)
+    out, _ = rate_stage([0.0] * len(speeds), speeds, step_s, ramp.deceleration_rad_s2, no_braking, 0.0)
+    return np.array(out, dtype=np.float64).reshape(previous.shape)
+
+
+def _finite_matrix(matrix: FloatArray) -> bool:
+    # A sum is finite only if every element is (one call); a non-finite sum may be an overflow.
+    return math.isfinite(matrix.sum()) or bool(np.isfinite(matrix).all())
 
 
 def _zero_command(joint_count: int, reasons: tuple[str, ...], condition: float = math.inf) -> LimitedCommand:
@@ -300,25 +338,30 @@ def limit_command(
         raise ValueError(
             f"expected a 6 x {n} Jacobian and a 3-vector, not {jacobian.shape}, {position.shape}"
         )
-    trusted = np.isfinite(positions).all() and np.isfinite(jacobian).all() and np.isfinite(position).all()
-    if not trusted:
+    joints = positions.tolist()
+    if not (all_finite(joints) and _finite_matrix(jacobian) and all_finite(position.tolist())):
         return _zero_command(n, ("state_non_finite",))
 
     reasons: list[str] = []
     non_finite = False
-    if not np.isfinite(previous).all():
-        previous = np.where(np.isfinite(previous), previous, 0.0)
+    sent = previous.tolist()
+    if not all_finite(sent):
+        sent = [v if math.isfinite(v) else 0.0 for v in sent]
         reasons.append("previous_non_finite")
         non_finite = True
     # The command actually sent this tick is capped (stage 6), so the bands below are computed from the
     # previous command within the joint caps: an oversized one lasts at most until the guard.
-    previous_capped = np.clip(previous, -limits.joint_speed_rad_s, limits.joint_speed_rad_s)
+    caps = limits._joint_speed
+    previous_capped = []
+    for v, cap in zip(sent, caps, strict=True):  # np.clip(previous, -caps, caps)
+        low = v if v > -cap else -cap
+        previous_capped.append(low if low < cap else cap)
     step_s = clamped_dt_s(float(dt_s), limits.max_dt_s)
     ramp_acceleration = limits.joint_acceleration_rad_s2
     brake_deceleration = limits.stop_deceleration_rad_s2
     if stopping:
         ramp = stop_ramp(
-            previous, step_s, stop_time_left_s, brake_deceleration, limits.deadline_deceleration_rad_s2
+            sent, step_s, stop_time_left_s, brake_deceleration, limits.deadline_deceleration_rad_s2
         )
         # Joints braking at a limit come down at least as fast as the others (never slower than a_s).
         ramp_acceleration = brake_deceleration = ramp.deceleration_rad_s2
@@ -326,62 +369,60 @@ def limit_command(
             reasons.append("stop_deadline")
 
     # 0. sanitise
-    sanitized = sanitize_target(raw, stopping, limits.joint_speed_rad_s)
-    target = sanitized.target_rad_s
-    reasons.extend(sanitized.reasons)
-    non_finite = non_finite or sanitized.non_finite
+    target, sanitize_reasons, raw_non_finite = sanitized(raw.tolist(), stopping, caps)
+    reasons.extend(sanitize_reasons)
+    non_finite = non_finite or raw_non_finite
 
     # 1. joint-limit margins
-    margins = joint_limit_margins_rad(
+    margins = joint_margins_rad(
         previous_capped,
         limits.joint_limit_margin_rad,
         limits.stop_deceleration_rad_s2,
-        max(limits.joint_acceleration_rad_s2, limits.stop_deceleration_rad_s2),
+        limits._largest_acceleration_rad_s2,
         limits.max_dt_s,
     )
-    joint_limited = limit_joint_margins(
-        target, previous_capped, positions, limits.lower_limits_rad, limits.upper_limits_rad, margins
+    target, inside_margin, braking, joint_reasons = joint_margin_stage(
+        target, previous_capped, joints, limits._lower_limits, limits._upper_limits, margins
     )
-    target = joint_limited.target_rad_s
-    reasons.extend(joint_limited.reasons)
+    reasons.extend(joint_reasons)
 
     # 2. workspace and keep-out boxes
-    if target.any():
-        bounded = limit_boundaries(
-            target, previous_capped, jacobian, position, limits.workspace, limits.keep_out,
-            joint_limited.inside_margin, ramp_acceleration, limits.max_dt_s,
+    if any(target):
+        target, boundary_reasons = boundary_stage(
+            target, np.array(previous_capped, dtype=np.float64), jacobian, position.tolist(),
+            limits.workspace, limits.keep_out, inside_margin, ramp_acceleration, limits.max_dt_s,
         )  # fmt: skip
-        target = bounded.joint_velocities_rad_s
-        reasons.extend(bounded.reasons)
+        reasons.extend(boundary_reasons)
 
-    # 3. singularity
-    condition = condition_number(jacobian)
-    singular = limit_singularity(
-        target, positions, condition, jacobian_at, limits.singularity_scale_from,
-        limits.singularity_halt_at, limits.singularity_leaving_multiplier,
-    )  # fmt: skip
-    target = singular.joint_velocities_rad_s
-    reasons.extend(singular.reasons)
+    # 3. singularity: below scale_from, or without a target, it cannot act (no probe, no array).
+    condition = finite_condition_number(jacobian)
+    if not condition <= limits.singularity_scale_from and any(target):
+        singular = limit_singularity(
+            np.array(target, dtype=np.float64), positions, condition, jacobian_at,
+            limits.singularity_scale_from, limits.singularity_halt_at, limits.singularity_leaving_multiplier,
+        )  # fmt: skip
+        target = singular.joint_velocities_rad_s.tolist()
+        reasons.extend(singular.reasons)
 
     # 4. speed caps
-    scale, capped = speed_cap_scale(target, jacobian, limits)
+    scale, capped = _cap_scale(target, np.array(target, dtype=np.float64), jacobian, limits)
     if scale < 1.0:
-        target = target * scale
+        target = [v * scale for v in target]
         reasons.extend(reason for reason in capped if reason not in reasons)
 
     # 5. acceleration
-    out, rate_limited = limit_rate(
-        target, previous, step_s, ramp_acceleration, joint_limited.braking, brake_deceleration
-    )
+    out, rate_limited = rate_stage(target, sent, step_s, ramp_acceleration, braking, brake_deceleration)
     if rate_limited:
         reasons.append("stop_ramp" if stopping else "acceleration_limited")
 
     # 6. final guard
-    guard, _ = speed_cap_scale(out, jacobian, limits)
+    command = np.array(out, dtype=np.float64)
+    guard, _ = _cap_scale(out, command, jacobian, limits)
     # A command that stage 4 put exactly on a cap may read a rounding error above it: not a rescale.
     if guard < 1.0 - GUARD_SLACK:
-        out = out * guard
+        command = command * guard
+        out = command.tolist()
         reasons.append("output_rescaled")
-    if not np.isfinite(out).all():
+    if not all_finite(out):
         return _zero_command(n, (*reasons, "output_non_finite"), condition)
-    return LimitedCommand(out, tuple(reasons), non_finite, condition)
+    return LimitedCommand(command, tuple(reasons), non_finite, condition)

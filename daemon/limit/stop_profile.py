@@ -36,6 +36,7 @@ asks a joint for a faster change than the arm's fastest joints can make.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -94,7 +95,7 @@ def time_to_zero_deadline_s(
 
 
 def stop_ramp(
-    previous_rad_s: FloatArray,
+    previous_rad_s: FloatArray | Sequence[float],
     step_s: float,
     time_left_s: float | None,
     stop_deceleration_rad_s2: float,
@@ -103,7 +104,7 @@ def stop_ramp(
     """The deceleration of this tick's stop (see the module for the formula).
 
     Args:
-        previous_rad_s: the command sent last tick [rad/s] (finite).
+        previous_rad_s: the command sent last tick [rad/s] (finite), an array or a list.
         step_s: this tick's step, the limiter's clamped dt [s].
         time_left_s: from this tick to the zero deadline [s] (negative counts as 0), None: none.
         stop_deceleration_rad_s2: the normal stop's deceleration ``a_s`` [rad/s^2].
@@ -112,7 +113,8 @@ def stop_ramp(
     normal = stop_deceleration_rad_s2
     if time_left_s is None:
         return StopRamp(normal, None, False)
-    largest = float(np.abs(previous_rad_s).max(initial=0.0))
+    speeds = previous_rad_s.tolist() if isinstance(previous_rad_s, np.ndarray) else previous_rad_s
+    largest = max(map(abs, speeds), default=0.0)
     horizon_s = max(time_left_s, 0.0) + step_s
     if largest == 0.0:
         return StopRamp(normal, time_left_s, False)

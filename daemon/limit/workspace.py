@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from common.arrays import FloatArray
 from common.rotations import Vec3
 from daemon.control.allowed_space import FACE_NAMES, Box
+from daemon.limit.joint_stages import max_abs
 
 BoolArray = NDArray[np.bool_]
 
@@ -78,21 +79,36 @@ def boundaries_near(position_in_world: Vec3, workspace: Box, keep_out: tuple[Box
     gives one rule along its nearest face (never go deeper). Keep-out boxes are numbered from 0, in the
     order of ``safety.keep_out_boxes_in_world``.
     """
-    p = [float(x) for x in position_in_world]
+    return boundaries_within([float(x) for x in position_in_world], workspace, keep_out, math.inf)
+
+
+def boundaries_within(
+    position_in_world: list[float], workspace: Box, keep_out: tuple[Box, ...], widest_band_m: float
+) -> list[Boundary]:
+    """The rules of :func:`boundaries_near` no further than ``widest_band_m`` [m], in the same order.
+
+    A rule further away cannot act this tick; its direction and label are not even built.
+    """
+    p = position_in_world
     rules: list[Boundary] = []
     low = workspace.min_m.tolist()
     high = workspace.max_m.tolist()
     for axis in range(3):
-        low_face, high_face = FACE_NAMES[2 * axis], FACE_NAMES[2 * axis + 1]
-        rules.append(Boundary(_unit(axis, -1.0), p[axis] - low[axis], f"workspace:{low_face}"))
-        rules.append(Boundary(_unit(axis, 1.0), high[axis] - p[axis], f"workspace:{high_face}"))
+        distance = p[axis] - low[axis]
+        if distance <= widest_band_m:
+            rules.append(Boundary(_unit(axis, -1.0), distance, f"workspace:{FACE_NAMES[2 * axis]}"))
+        distance = high[axis] - p[axis]
+        if distance <= widest_band_m:
+            rules.append(Boundary(_unit(axis, 1.0), distance, f"workspace:{FACE_NAMES[2 * axis + 1]}"))
     for index, box in enumerate(keep_out):
         low = box.min_m.tolist()
         high = box.max_m.tolist()
         # From the effector to the nearest point of the box (zero when inside or on it).
         gap = [min(max(p[a], low[a]), high[a]) - p[a] for a in range(3)]
-        distance = float(np.sqrt(gap[0] ** 2 + gap[1] ** 2 + gap[2] ** 2))
+        distance = math.sqrt(gap[0] ** 2 + gap[1] ** 2 + gap[2] ** 2)
         if distance > 0.0:
+            if not distance <= widest_band_m:
+                continue
             axis = max(range(3), key=lambda a: abs(gap[a]))
             face = FACE_NAMES[2 * axis + (0 if gap[axis] > 0.0 else 1)]
             direction = (gap[0] / distance, gap[1] / distance, gap[2] / distance)
@@ -102,6 +118,8 @@ def boundaries_near(position_in_world: Vec3, workspace: Box, keep_out: tuple[Box
                 p[a] - low[a] if f % 2 == 0 else high[a] - p[a] for f, a in enumerate((0, 0, 1, 1, 2, 2))
             ]
             face_index = min(range(6), key=lambda f: depths[f])
+            if not -depths[face_index] <= widest_band_m:
+                continue
             axis = face_index // 2
             # Deeper is away from the nearest face: +axis from a min face, -axis from a max face.
             deeper = _unit(axis, 1.0 if face_index % 2 == 0 else -1.0)
@@ -139,8 +157,8 @@ def braking_time_s(previous_rad_s: FloatArray, target_rad_s: FloatArray, acceler
     any command whose joints are no larger than ``target``'s takes at most
     ``(max|previous| + max|target|) / acceleration``.
     """
-    largest_previous = float(np.abs(previous_rad_s).max())
-    largest_target = float(np.abs(target_rad_s).max())
+    largest_previous = max_abs(np.asarray(previous_rad_s, dtype=np.float64).tolist())
+    largest_target = max_abs(np.asarray(target_rad_s, dtype=np.float64).tolist())
     return (largest_previous + largest_target) / acceleration_rad_s2
 
 
@@ -216,27 +234,50 @@ def limit_boundaries(
         ramp_acceleration_rad_s2: the rate limiter's acceleration this tick [rad/s^2].
         reaction_time_s: one tick, the delay before a new command acts [s].
     """
+    target, reasons = boundary_stage(
+        np.asarray(target_rad_s, dtype=np.float64).tolist(),
+        np.asarray(previous_rad_s, dtype=np.float64),
+        jacobian,
+        [float(x) for x in position_in_world],
+        workspace,
+        keep_out,
+        np.asarray(locked_joints, dtype=bool).tolist(),
+        ramp_acceleration_rad_s2,
+        reaction_time_s,
+    )
+    return BoundaryResult(np.array(target, dtype=np.float64), reasons)
+
+
+def boundary_stage(
+    target_rad_s: list[float],
+    previous_rad_s: FloatArray,
+    jacobian: FloatArray,
+    position_in_world: list[float],
+    workspace: Box,
+    keep_out: tuple[Box, ...],
+    locked_joints: list[bool],
+    ramp_acceleration_rad_s2: float,
+    reaction_time_s: float,
+) -> tuple[list[float], tuple[str, ...]]:
+    """:func:`limit_boundaries` with the target, position and locked joints as lists (the previous
+    command stays an array: it only enters a matrix product)."""
     linear = jacobian[:3]
     previous_velocity = (linear @ previous_rad_s).tolist()
-    braking = braking_time_s(previous_rad_s, target_rad_s, ramp_acceleration_rad_s2)
+    braking = (max_abs(previous_rad_s.tolist()) + max_abs(target_rad_s)) / ramp_acceleration_rad_s2
     # No band is wider than this: rules further away cannot act, and usually none is this close.
     widest_band = CLEARANCE_M + math.hypot(*previous_velocity) * (0.5 * braking + reaction_time_s)
-    rules = [
-        rule
-        for rule in boundaries_near(position_in_world, workspace, keep_out)
-        if rule.distance_m <= widest_band
-    ]
+    rules = boundaries_within(position_in_world, workspace, keep_out, widest_band)
     if not rules:
-        return BoundaryResult(target_rad_s, ())
-    free = (~locked_joints).astype(np.float64)
+        return target_rad_s, ()
+    free = np.array([0.0 if locked else 1.0 for locked in locked_joints], dtype=np.float64)
     inverses: dict[int, FloatArray] = {}
-    target = target_rad_s
+    target = np.array(target_rad_s, dtype=np.float64)
     labels: dict[str, None] = {}
     for attempt in range(FULL_PASSES + LINEAR_PASSES + 1):
         velocity = (linear @ target).tolist()
         active = active_boundaries(rules, previous_velocity, velocity, braking, reaction_time_s)
         if not active:
-            return BoundaryResult(target, tuple(labels))
+            return target.tolist(), tuple(labels)
         labels.update(dict.fromkeys(rule.label for rule in active))
         if attempt == FULL_PASSES + LINEAR_PASSES:
             break
@@ -247,4 +288,4 @@ def limit_boundaries(
         if rows not in inverses:
             inverses[rows] = damped_pseudo_inverse(jacobian[:rows], free)
         target = target + inverses[rows] @ np.array(task_delta + [0.0] * (rows - 3))
-    return BoundaryResult(np.zeros_like(target_rad_s), (*labels, "boundary_halt"))
+    return [0.0] * len(target_rad_s), (*labels, "boundary_halt")
