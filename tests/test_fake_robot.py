@@ -290,3 +290,27 @@ def test_factory_starts_at_the_daemon_clock_and_needs_the_model() -> None:
     assert_allclose(robot.read_feedback(7.5).positions_rad[0], 0.1 + 0.5)
     with pytest.raises(AdapterInitError):
         create(FakeRobotConfig(), AdapterContext(now_s=clock.now))
+
+
+class _AlwaysExact(FakeRobot):
+    """The loopback arm without its quick path: every interval through the exact limit search."""
+
+    def _integrate_clear_of_limits(self, duration_s: float) -> bool:
+        return False
+
+
+@settings(max_examples=100, deadline=None)
+@given(schedules(), st.floats(0.0, 0.05), st.floats(0.0, 0.05))
+def test_the_quick_path_is_the_exact_one_bit_for_bit(
+    schedule: list[tuple[float, np.ndarray]], lag_s: float, latency_s: float
+) -> None:
+    """Away from the limits the arm takes a shortcut; it must change nothing, down to the last bit
+    (the reference recordings replay with this arm bit for bit), near the limits (TIGHT) too."""
+    for description, scale in ((WIDE, 1.0), (TIGHT, 20.0)):
+        quick, exact = FakeRobot(description, lag_s, latency_s), _AlwaysExact(description, lag_s, latency_s)
+        scaled = [(t_s, scale * command) for t_s, command in schedule]
+        _play(quick, scaled, scaled[-1][0] + 0.2, poll_s=0.005)
+        _play(exact, scaled, scaled[-1][0] + 0.2, poll_s=0.005)
+        a, b = quick.read_feedback(scaled[-1][0] + 0.3), exact.read_feedback(scaled[-1][0] + 0.3)
+        np.testing.assert_array_equal(a.positions_rad, b.positions_rad)
+        np.testing.assert_array_equal(a.velocities_rad_s, b.velocities_rad_s)

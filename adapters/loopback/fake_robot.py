@@ -38,6 +38,10 @@ from adapters.loopback.config import FakeRobotConfig
 from adapters.registry import AdapterContext
 from common.arrays import FloatArray
 
+# The quick path (:meth:`FakeRobot._integrate_clear_of_limits`) needs every joint this much inside
+# its limits, so that rounding in the closed form can never carry one past a limit it let through [rad].
+LIMIT_CHECK_MARGIN_RAD = 1e-9
+
 
 class FakeRobot:
     """A simulated joint-velocity-controlled arm.
@@ -74,6 +78,15 @@ class FakeRobot:
         self._fault: str | None = None
         self._frozen: JointFeedback | None = None
         self._fail_next: dict[str, str] = {}
+        # The limits the quick path holds joints to, with its margin (infinite ones stay infinite).
+        self._checked_limits_rad = list(
+            zip(
+                (description.lower_limits_rad + LIMIT_CHECK_MARGIN_RAD).tolist(),
+                (description.upper_limits_rad - LIMIT_CHECK_MARGIN_RAD).tolist(),
+                strict=True,
+            )
+        )
+        self._joint_count = description.joint_count
 
     # Fault injection ------------------------------------------------------------------------
     def inject_fault(self, fault: str | None) -> None:
@@ -122,8 +135,8 @@ class FakeRobot:
 
     def send_joint_velocities(self, velocities_rad_s: FloatArray, now_s: float) -> None:
         command = np.asarray(velocities_rad_s, dtype=np.float64)
-        if command.shape != (self.description.joint_count,):
-            raise ValueError(f"expected {self.description.joint_count} joint velocities, got {command.shape}")
+        if command.shape != (self._joint_count,):
+            raise ValueError(f"expected {self._joint_count} joint velocities, got {command.shape}")
         with self._lock:
             self._raise_if_failing("send")
             self._advance(now_s)
@@ -169,9 +182,11 @@ class FakeRobot:
         (found by bisection on the closed form), then held at the limit with zero velocity for as
         long as the command pushes into it; so the result does not depend on how often it is polled.
         """
+        if duration_s > 0.0 and self._integrate_clear_of_limits(duration_s):
+            return
         lower, upper = self.description.lower_limits_rad, self.description.upper_limits_rad
         remaining_s = duration_s
-        for _ in range(2 * self.description.joint_count + 1):
+        for _ in range(2 * self._joint_count + 1):
             if remaining_s <= 0.0:
                 return
             command = self._active_command.copy()
@@ -193,6 +208,44 @@ class FakeRobot:
             self._positions_rad, self._velocities_rad_s = positions, velocities
             remaining_s -= step_s
         self._positions_rad = np.clip(self._positions_rad, lower, upper)
+
+    def _integrate_clear_of_limits(self, duration_s: float) -> bool:
+        """:meth:`_integrate` where no joint can reach a limit (the usual case), else False (and
+        nothing done). The same closed form as :meth:`_response`, term for term, on the joints' floats
+        (a 7-vector costs numpy more in calls than in arithmetic).
+
+        The velocity moves monotonically from its present value to the command, so no joint travels
+        farther than ``max(|v|, |v_cmd|) * duration_s``: within that of no limit, none is pinned and
+        none crosses one.
+        """
+        positions = self._positions_rad.tolist()
+        velocities = self._velocities_rad_s.tolist()
+        commands = self._active_command.tolist()
+        for position, v0, command, (lower, upper) in zip(
+            positions, velocities, commands, self._checked_limits_rad, strict=True
+        ):
+            reach = max(abs(v0), abs(command)) * duration_s
+            if not lower < position - reach < position + reach < upper:
+                return False
+        lag_s = self.lag_s
+        if lag_s <= 0.0:
+            self._positions_rad = np.array(
+                [p + c * duration_s for p, c in zip(positions, commands, strict=True)]
+            )
+            self._velocities_rad_s = np.array(commands)
+            return True
+        decay = math.exp(-duration_s / lag_s)
+        rise = 1.0 - decay
+        self._positions_rad = np.array(
+            [
+                p + (c * duration_s + (v0 - c) * lag_s * rise)
+                for p, v0, c in zip(positions, velocities, commands, strict=True)
+            ]
+        )
+        self._velocities_rad_s = np.array(
+            [c + (v0 - c) * decay for v0, c in zip(velocities, commands, strict=True)]
+        )
+        return True
 
     def _response(self, command: FloatArray, duration_s: float) -> tuple[FloatArray, FloatArray]:
         """Closed-form first-order response after ``duration_s`` [s]: positions [rad], velocities [rad/s]."""
