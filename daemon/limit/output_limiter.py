@@ -58,7 +58,6 @@ from daemon.limit.joint_stages import (
     joint_margins_rad,
     limit_joint_margins,
     limit_rate,
-    max_abs,
     rate_stage,
     sanitize_target,
     sanitized,
@@ -247,20 +246,30 @@ def _cap_scale(
     speeds_rad_s: list[float], speeds_array: FloatArray, jacobian: FloatArray, limits: OutputLimits
 ) -> tuple[float, tuple[str, ...]]:
     """:func:`speed_cap_scale` of one command given both as a list and as an array (the same values)."""
-    joint_ratio = max_abs([abs(v) / cap for v, cap in zip(speeds_rad_s, limits._joint_speed, strict=True)])
+    joint_ratios = [abs(v) / cap for v, cap in zip(speeds_rad_s, limits._joint_speed, strict=True)]
+    joint_ratio = max(joint_ratios)
+    total = sum(joint_ratios)
+    if total != total:  # np.max: a NaN wins
+        joint_ratio = math.nan
     twist = (jacobian @ speeds_array).tolist()
-    linear = _norm3(twist[0], twist[1], twist[2])
-    angular = _norm3(twist[3], twist[4], twist[5])
-    ratios = (
-        (joint_ratio, "joint_speed_capped"),
-        (linear / limits.cartesian_speed_m_s, "cartesian_speed_capped"),
-        (angular / limits.angular_speed_rad_s, "angular_speed_capped"),
-    )
-    if not all(math.isfinite(ratio) for ratio, _ in ratios):  # max() would hide a NaN behind a number
+    linear_ratio = _norm3(twist[0], twist[1], twist[2]) / limits.cartesian_speed_m_s
+    angular_ratio = _norm3(twist[3], twist[4], twist[5]) / limits.angular_speed_rad_s
+    if not (math.isfinite(joint_ratio) and math.isfinite(linear_ratio) and math.isfinite(angular_ratio)):
+        # max() would hide a NaN behind a number
+        ratios = (
+            (joint_ratio, "joint_speed_capped"),
+            (linear_ratio, "cartesian_speed_capped"),
+            (angular_ratio, "angular_speed_capped"),
+        )
         return 0.0, tuple(reason for ratio, reason in ratios if not ratio <= 1.0)
-    worst = max(ratio for ratio, _ in ratios)
+    worst = max(joint_ratio, linear_ratio, angular_ratio)
     if worst <= 1.0:
         return 1.0, ()
+    ratios = (
+        (joint_ratio, "joint_speed_capped"),
+        (linear_ratio, "cartesian_speed_capped"),
+        (angular_ratio, "angular_speed_capped"),
+    )
     return 1.0 / worst, tuple(reason for ratio, reason in ratios if ratio > 1.0)
 
 
