@@ -44,7 +44,7 @@ from daemon.decide.gate import arm_problems, input_cut_reason, input_stop_reason
 from daemon.decide.supervisor import SafetySupervisor
 from daemon.limit.output_limiter import OutputLimits, limit_command, ramp_down
 from daemon.limit.stop_profile import time_to_zero_deadline_s
-from daemon.report.state_message import TickSummary, build_state, vec3
+from daemon.report.state_message import TickSummary, build_state, construct, vec3
 from daemon.sense.input_frame import InputFrame, InputReader
 from daemon.stages import Control, Decision, Output, Sensed
 from daemon.task.task import FreeTeleoperation, Task, TaskView
@@ -109,6 +109,7 @@ class ControlPipeline:
         self.stop_cuts = 0  # stops whose ramp could not reach zero by an input's zero deadline
         self._buttons_before: tuple[bool, ...] = ()
         self._stop_button = config.safety.buttons.stop is not None
+        self._safety_buttons = [(name, getattr(config.safety.buttons, name)) for name in _BUTTON_COMMANDS]
         # The last finite effector position: what the display shows if the kinematics ever fail.
         self._effector_position_shown = np.zeros(3)
         self.tick = 0
@@ -409,10 +410,8 @@ class ControlPipeline:
     ) -> None:
         requests = self.commands.drain()
         pressed = frame.buttons
-        buttons = self.config.safety.buttons
         # The safety buttons, then the task's (a session's gain or next button), in that order.
-        bound = [(name, getattr(buttons, name)) for name in _BUTTON_COMMANDS]
-        for name, index in [*bound, *self.task.buttons.items()]:
+        for name, index in [*self._safety_buttons, *self.task.buttons.items()]:
             if index is None or index >= len(pressed) or not pressed[index]:
                 continue
             if index < len(self._buttons_before) and self._buttons_before[index]:
@@ -523,6 +522,6 @@ class ControlPipeline:
         index, position = trial.current_index, trial.current_target
         if index is None or position is None:
             return None
-        return TargetMessage.model_construct(
-            index=index, position_in_world=vec3(position), radius=trial.tolerance_m
+        return construct(
+            TargetMessage, index=index, position_in_world=vec3(position), radius=trial.tolerance_m
         )

@@ -7,7 +7,7 @@ itself inside, on the same boxes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,6 +27,8 @@ class Box:
 
     min_m: Vec3
     max_m: Vec3
+    _low: tuple[float, ...] = field(init=False, repr=False)
+    _high: tuple[float, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         low = np.array(self.min_m, dtype=np.float64).reshape(-1)
@@ -39,6 +41,9 @@ class Box:
         high.setflags(write=False)
         object.__setattr__(self, "min_m", low)
         object.__setattr__(self, "max_m", high)
+        # The corners as floats too: the every-tick test of a 3-vector is cheaper without numpy.
+        object.__setattr__(self, "_low", tuple(low.tolist()))
+        object.__setattr__(self, "_high", tuple(high.tolist()))
 
     @classmethod
     def from_config(cls, config: BoxConfig) -> Box:
@@ -47,6 +52,16 @@ class Box:
     def contains(self, point_in_world: Vec3) -> bool:
         """True when the point is strictly inside (a point on a face is not inside)."""
         return bool((point_in_world > self.min_m).all() and (point_in_world < self.max_m).all())
+
+    def holds(self, x: float, y: float, z: float) -> bool:
+        """:meth:`contains` for a point given as floats."""
+        (x0, y0, z0), (x1, y1, z1) = self._low, self._high
+        return x0 < x < x1 and y0 < y < y1 and z0 < z < z1
+
+    def closed_holds(self, x: float, y: float, z: float) -> bool:
+        """True when the point is inside or on a face."""
+        (x0, y0, z0), (x1, y1, z1) = self._low, self._high
+        return x0 <= x <= x1 and y0 <= y <= y1 and z0 <= z <= z1
 
 
 
@@ -87,6 +102,9 @@ def clamp_point_to_allowed(
         The allowed point [m] and the reasons (``workspace:<face>``, ``keep_out:<k>:<face>``) that acted.
     """
     point = np.array(point_in_world, dtype=np.float64).reshape(3)
+    x, y, z = point.tolist()
+    if workspace.closed_holds(x, y, z) and not any(box.holds(x, y, z) for box in keep_out):
+        return point, ()  # the usual tick: already allowed (NaN fails every comparison: not here)
     reasons: dict[str, None] = {}
     for axis in range(3):
         if point[axis] < workspace.min_m[axis]:
