@@ -6,6 +6,8 @@ keeps the resting device at exactly zero; the device axes are mapped to W by a s
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
+
 import numpy as np
 from pydantic import Field, field_validator
 
@@ -14,6 +16,7 @@ from common.config_base import StrictModel
 from common.rotations import Mat3, Vec3
 
 SIGNED_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+
 
 class JoystickMappingConfig(StrictModel):
     """From device deflection (about -1..1 per axis) to a velocity in W."""
@@ -79,7 +82,58 @@ def at_rest(deflection: FloatArray, deadband: float) -> bool:
     return bool(np.all(np.abs(deflection) <= deadband))
 
 
+def values_at_rest(deflection: Iterable[float], deadband: float) -> bool:
+    """:func:`at_rest` for a deflection given as Python floats (the guard's, per sample): the same
+    comparison per axis, without the numpy calls that cost more than it on three values."""
+    for value in deflection:  # noqa: SIM110 (a loop: cheaper than all() over a generator)
+        if not abs(value) <= deadband:
+            return False
+    return True
+
+
 def joystick_velocity_in_world(deflection: Vec3, mapping: JoystickMappingConfig) -> Vec3:
     """Velocity of the desired point in W [m/s] for a device deflection (unitless, about -1..1)."""
     shaped = apply_deadband(deflection, mapping.deadband)
     return np.asarray(mapping.gain_m_s * (axes_matrix(mapping.axes_in_world) @ shaped), dtype=np.float64)
+
+
+def joystick_velocity_from_floats(
+    deflection: Sequence[float], mapping: JoystickMappingConfig
+) -> tuple[float, float, float]:
+    """:func:`joystick_velocity_in_world` on Python floats, equal to it to the last bit for every
+    finite deflection (the guard's are): the same clip, deadband and rescaling per axis, and the
+    signed permutation as the matrix product numpy computes (exact products by 0 and +-1 summed
+    onto +0.0, which is also what turns a product's -0.0 into +0.0 as numpy's matmul does).
+
+    Args:
+        deflection: the three device axes' deflections (finite) [full scale].
+        mapping: the deadband, gain [m/s] and axes.
+    """
+    deadband = mapping.deadband
+    scale = 1.0 - deadband
+    shaped: list[float] = []
+    for value in deflection:
+        clipped = min(max(value, -1.0), 1.0)
+        magnitude = abs(clipped) - deadband
+        magnitude = (magnitude if magnitude >= 0.0 else 0.0) / scale  # np.maximum's choice at a tie
+        sign = 1.0 if clipped > 0.0 else -1.0 if clipped < 0.0 else 0.0
+        shaped.append(sign * magnitude)
+    s0, s1, s2 = shaped
+    gain = mapping.gain_m_s
+    r0, r1, r2 = _axes_rows(mapping.axes_in_world)
+    return (
+        gain * (0.0 + r0[0] * s0 + r0[1] * s1 + r0[2] * s2),
+        gain * (0.0 + r1[0] * s0 + r1[1] * s1 + r1[2] * s2),
+        gain * (0.0 + r2[0] * s0 + r2[1] * s1 + r2[2] * s2),
+    )
+
+
+_ROWS_BY_AXES: dict[tuple[str, str, str], list[list[float]]] = {}
+
+
+def _axes_rows(axes_in_world: tuple[str, str, str]) -> list[list[float]]:
+    # At most 48 signed permutations: the cache stays small.
+    rows = _ROWS_BY_AXES.get(axes_in_world)
+    if rows is None:
+        rows = _ROWS_BY_AXES[axes_in_world] = axes_matrix(axes_in_world).tolist()
+    return rows

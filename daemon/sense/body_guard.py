@@ -50,6 +50,8 @@ BODY_DROP_REASONS = (
 FUTURE_TOLERANCE_S = 1e-6
 """A receive stamp may be this much after the tick's time (float rounding of the same clock) [s]."""
 _QUAT_COEFFICIENT_LIMIT = 2.0  # far beyond any near-unit quaternion; bounds the norm (no overflow)
+_FLOAT64 = np.dtype(np.float64)
+isfinite = math.isfinite
 
 
 class SampleRejected(Exception):
@@ -92,13 +94,25 @@ def real_number(value: object) -> float:
 
 def real_vector(values: object, size: int) -> FloatArray:
     """A finite float64 copy of ``values`` of shape ``(size,)``; raise :class:`SampleRejected`."""
-    array = np.asarray(values)
-    if array.dtype.kind not in "fiu" or array.shape != (size,):
-        raise SampleRejected("invalid")
-    vector = np.array(array, dtype=np.float64)
-    if not bool(np.all(np.isfinite(vector))):
-        raise SampleRejected("non_finite")
-    return vector
+    return real_vector_and_floats(values, size)[0]
+
+
+def real_vector_and_floats(values: object, size: int) -> tuple[FloatArray, list[float]]:
+    """:func:`real_vector`, and the same values as Python floats (exact: a float64 is a float), so
+    that the checks on a 3- or 4-vector run as plain comparisons, not as numpy calls (each of which
+    costs more than the arithmetic on so few values)."""
+    if type(values) is np.ndarray and values.shape == (size,) and values.dtype == _FLOAT64:
+        vector = values.copy()  # the common case: no conversion, one copy
+    else:
+        array = np.asarray(values)
+        if array.dtype.kind not in "fiu" or array.shape != (size,):
+            raise SampleRejected("invalid")
+        vector = np.array(array, dtype=np.float64)
+    floats: list[float] = vector.tolist()
+    for value in floats:
+        if not isfinite(value):
+            raise SampleRejected("non_finite")
+    return vector, floats
 
 
 def frozen(array: FloatArray) -> FloatArray:
@@ -163,6 +177,7 @@ class BodySampleGuard:
         self._safety = safety
         self._limits = age_limits
         self._dropped = dict.fromkeys(BODY_DROP_REASONS, 0)
+        self._dropped_view: Mapping[str, int] | None = None  # the counters' snapshot until the next drop
         self._last_rejection: str | None = None
         self._last_seen: object = None
         self._last_key: object = None
@@ -243,29 +258,35 @@ class BodySampleGuard:
         self._acquire(candidate, now_s)
 
     def _validated(self, sample: object, now_s: float) -> PoseSample:
-        with np.errstate(all="ignore"):
-            position = real_vector(getattr(sample, "position_in_world"), 3)  # noqa: B009 (odd objects)
-            quat = real_vector(getattr(sample, "quat_xyzw"), 4)  # noqa: B009
-            receive_time_s = real_number(getattr(sample, "receive_time_s"))  # noqa: B009
-            device = getattr(sample, "device_time_s", None)
-            device_time_s = None if device is None else real_number(device)
-            frame = getattr(sample, "frame_number", None)
-            if frame is not None and (
-                isinstance(frame, bool | np.bool_) or not isinstance(frame, numbers.Integral)
-            ):
-                raise SampleRejected("invalid")
-            frame_number = None if frame is None else int(frame)
-            if receive_time_s > now_s + FUTURE_TOLERANCE_S:
-                raise SampleRejected("future_stamp")
-            if not bool(np.all(np.abs(position) <= POSITION_LIMIT_M)):
+        # The checks' order decides which reason a sample with several faults is counted under.
+        # Norms as numpy's own (sqrt of the vector's dot with itself, one correctly rounded sqrt
+        # either way), so that they match np.linalg.norm to the bit; the rest on Python floats. No
+        # np.errstate (it costs more than the checks): no numpy operation here can warn, the dots
+        # and the division run only on values already bounded (|p| <= 1000 m, |q_i| <= 2, |q| ~ 1).
+        position, position_floats = real_vector_and_floats(getattr(sample, "position_in_world"), 3)  # noqa: B009
+        quat, quat_floats = real_vector_and_floats(getattr(sample, "quat_xyzw"), 4)  # noqa: B009
+        receive_time_s = real_number(getattr(sample, "receive_time_s"))  # noqa: B009
+        device = getattr(sample, "device_time_s", None)
+        device_time_s = None if device is None else real_number(device)
+        frame = getattr(sample, "frame_number", None)
+        if frame is not None and (
+            isinstance(frame, bool | np.bool_) or not isinstance(frame, numbers.Integral)
+        ):
+            raise SampleRejected("invalid")
+        frame_number = None if frame is None else int(frame)
+        if receive_time_s > now_s + FUTURE_TOLERANCE_S:
+            raise SampleRejected("future_stamp")
+        for value in position_floats:
+            if not abs(value) <= POSITION_LIMIT_M:
                 raise SampleRejected("out_of_range")
-            if float(np.linalg.norm(position)) > POSITION_LIMIT_M:
-                raise SampleRejected("out_of_range")
-            if not bool(np.all(np.abs(quat) <= _QUAT_COEFFICIENT_LIMIT)):
+        if math.sqrt(position.dot(position)) > POSITION_LIMIT_M:
+            raise SampleRejected("out_of_range")
+        for value in quat_floats:
+            if not abs(value) <= _QUAT_COEFFICIENT_LIMIT:
                 raise SampleRejected("quat_norm")
-            norm = float(np.linalg.norm(quat))
-            if not abs(norm - 1.0) <= self._safety.quat_norm_tolerance:
-                raise SampleRejected("quat_norm")
+        norm = math.sqrt(quat.dot(quat))
+        if not abs(norm - 1.0) <= self._safety.quat_norm_tolerance:
+            raise SampleRejected("quat_norm")
         return PoseSample(frozen(position), quat / norm, receive_time_s, device_time_s, frame_number)
 
     def _tracking(self, now_s: float) -> bool:
@@ -278,8 +299,9 @@ class BodySampleGuard:
 
     def _within_jump(self, previous: PoseSample, new: PoseSample, elapsed_s: float) -> bool:
         allowed_m, allowed_deg = jump_allowance(self._safety, elapsed_s)
-        distance_m = float(np.linalg.norm(new.position_in_world - previous.position_in_world))
-        cos_half = min(abs(float(np.dot(new.quat_xyzw, previous.quat_xyzw))), 1.0)  # q and -q alike
+        offset = new.position_in_world - previous.position_in_world
+        distance_m = math.sqrt(offset.dot(offset))  # np.linalg.norm's own arithmetic, without its overhead
+        cos_half = min(abs(float(new.quat_xyzw.dot(previous.quat_xyzw))), 1.0)  # q and -q alike
         angle_deg = math.degrees(2.0 * math.acos(cos_half))
         return distance_m <= allowed_m and angle_deg <= allowed_deg
 
@@ -299,7 +321,7 @@ class BodySampleGuard:
 
     def _accept(self, sample: PoseSample) -> None:
         quat = sample.quat_xyzw
-        if self._hemisphere_xyzw is not None and float(np.dot(quat, self._hemisphere_xyzw)) < 0.0:
+        if self._hemisphere_xyzw is not None and float(quat.dot(self._hemisphere_xyzw)) < 0.0:
             quat = -quat  # same rotation; keeps the orientation signal free of a sign spike
         quat = frozen(np.array(quat, dtype=np.float64))
         self._reference = PoseSample(
@@ -314,6 +336,7 @@ class BodySampleGuard:
 
     def _reject(self, reason: str) -> None:
         self._dropped[reason] = self._dropped.get(reason, 0) + 1
+        self._dropped_view = None
         self._last_rejection = reason
         # "Consecutive" valid frames: any rejection breaks a re-acquisition run.
         self._candidate = None
@@ -322,7 +345,12 @@ class BodySampleGuard:
     # -- per tick -----------------------------------------------------------------------------
 
     def _dropped_snapshot(self) -> Mapping[str, int]:
-        return MappingProxyType(dict(self._dropped))
+        # One read-only copy per change of the counters, not per tick: a tick's result may be kept,
+        # and a copy taken when nothing was dropped since is the same copy.
+        view = self._dropped_view
+        if view is None:
+            view = self._dropped_view = MappingProxyType(dict(self._dropped))
+        return view
 
     def _result(self, now_s: float) -> BodyGuardResult:
         reference = self._reference

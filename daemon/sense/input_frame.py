@@ -19,7 +19,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from adapters.base import BodyPoseSource, JoystickSource, PoseSample
-from adapters.joystick_mapping import JoystickMappingConfig, joystick_velocity_in_world
+from adapters.joystick_mapping import JoystickMappingConfig, joystick_velocity_from_floats
 from common.rotations import RigidPose, Vec3
 from daemon.config.safety import AgeLimits, SafetyConfig
 from daemon.sense.input_guard import (
@@ -33,6 +33,19 @@ from daemon.sense.input_guard import (
 _JOYSTICK_REASONS = {"decelerate": "joystick_stale", "zero": "joystick_stale", "lost": "joystick_lost"}
 _HEALTH_TEXT_LIMIT = 64  # a health report is a short word
 _DROP_REASON_LIMIT = 120  # a drop reason may name the field and the problem
+_BODY_PROBLEM_BY_STATE: dict[str, str | None] = {
+    "fresh": None,
+    "decelerate": "body_stale",
+    "zero": "body_stale",
+    "lost": "body_lost",
+    "acquiring": "body_acquiring",
+    "missing": "body_missing",
+}
+# Texts and tuples built once per distinct value, not per tick (the state message and the gate ask
+# every tick). Bounded: a health text is the adapter's, and an odd adapter could vary it forever.
+_CACHE_LIMIT = 256
+_body_problem_by_health: dict[str, str] = {}
+_reasons_by_key: dict[tuple[object, ...], tuple[str, ...]] = {}
 
 BodySourceState = BodyState | Literal["unhealthy"]
 """What the body source is worth now (:attr:`InputFrame.body_state`): the guard's states, and
@@ -91,27 +104,46 @@ class InputFrame:
         """Why the body source is not fully usable now: the adapter's own report (``body_occluded``)
         or the guard's verdict (``body_stale``, ``body_lost``, ``body_acquiring``, ``body_missing``);
         None while it is fresh and healthy."""
-        if self.body_health is not None:
-            return f"body_{self.body_health}"
+        health = self.body_health
+        if health is not None:
+            problem = _body_problem_by_health.get(health)
+            if problem is None:
+                problem = f"body_{health}"
+                if len(_body_problem_by_health) < _CACHE_LIMIT:
+                    _body_problem_by_health[health] = problem
+            return problem
         state = self.body.state
-        if state == "fresh":
-            return None
-        return "body_stale" if state in ("decelerate", "zero") else f"body_{state}"
+        if state in _BODY_PROBLEM_BY_STATE:
+            return _BODY_PROBLEM_BY_STATE[state]
+        return f"body_{state}"
 
     @property
     def reasons(self) -> tuple[str, ...]:
         """Machine-readable reasons why an input is not usable now (``body_stale``, ...)."""
+        joystick = self.joystick
+        key = (
+            self.body_health,
+            self.body.state,
+            joystick.state,
+            joystick.health,
+            joystick.needs_rest and not joystick.raw_at_rest,
+        )
+        cached = _reasons_by_key.get(key)
+        if cached is not None:
+            return cached
         reasons: list[str] = []
         if self.body_problem is not None:
             reasons.append(self.body_problem)
-        joystick = self.joystick
         if joystick.state == "unhealthy":
             reasons.append(f"joystick_{joystick.health}")
         elif joystick.state in _JOYSTICK_REASONS:
             reasons.append(_JOYSTICK_REASONS[joystick.state])
         elif joystick.needs_rest and not joystick.raw_at_rest:
             reasons.append("joystick_needs_rest")
-        return tuple(reasons)
+        result = tuple(reasons)
+        if len(_reasons_by_key) < _CACHE_LIMIT:
+            _reasons_by_key[key] = result
+        return result
 
 
 class InputReader(Protocol):
@@ -130,6 +162,15 @@ class InputReader(Protocol):
     def set_joystick_gain_m_s(self, gain_m_s: float) -> None:
         """The joystick's gain [m/s at full deflection] from the next read on (a session's choice)."""
         ...
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def _frozen_zero() -> np.ndarray:
+    return _frozen(np.zeros(3))
 
 
 def _health_text(health: object, limit: int = _HEALTH_TEXT_LIMIT) -> str | None:
@@ -170,6 +211,7 @@ class LastDropReason:
     def __init__(self) -> None:
         self._adapter_count = 0
         self._guard_counts: dict[str, int] = {}
+        self._guard_dropped: Mapping[str, int] | None = None
         self.reason: str | None = None
 
     def update(self, source: object, adapter_count: int, guard_dropped: Mapping[str, int]) -> str | None:
@@ -178,6 +220,9 @@ class LastDropReason:
         if adapter_count > self._adapter_count:
             self.reason = adapter_drop_reason(source)
         self._adapter_count = adapter_count
+        if guard_dropped is self._guard_dropped:
+            return self.reason  # the guard's same snapshot: none of its counts grew
+        self._guard_dropped = guard_dropped  # (kept alive here, so its identity cannot be reused)
         for key, count in guard_dropped.items():
             if count > self._guard_counts.get(key, 0):
                 self.reason = key
@@ -212,6 +257,14 @@ class LiveInputs:
         self.joystick_guard = JoystickSampleGuard(safety, joystick_age_limits, mapping.deadband)
         self._body_drops = LastDropReason()
         self._joystick_drops = LastDropReason()
+        # The last pose and velocity built, with what they were built from: a reference sample or
+        # a deflection unchanged since the last tick (the guards hand out the same objects) gives
+        # the same values, so they are handed out again (read-only, so sharing them is safe).
+        self._pose_sample: PoseSample | None = None
+        self._pose: RigidPose | None = None
+        self._velocity_deflection: object = None
+        self._velocity_mapping: JoystickMappingConfig | None = None
+        self._velocity = _frozen_zero()
 
     def require_joystick_rest(self) -> None:
         self.joystick_guard.require_rest()
@@ -234,15 +287,28 @@ class LiveInputs:
         body_health = _health_text(self.body.health(now_s))
         body = self.body_guard.update(body_sample, now_s, source_healthy=body_health is None)
         body_pose: RigidPose | None = None
-        if body.sample is not None and body_health is None:
-            body_pose = RigidPose.from_position_quat(body.sample.position_in_world, body.sample.quat_xyzw)
+        reference = body.sample
+        if reference is not None and body_health is None:
+            if reference is self._pose_sample and self._pose is not None:
+                body_pose = self._pose
+            else:
+                body_pose = RigidPose.from_position_quat(reference.position_in_world, reference.quat_xyzw)
+                body_pose.position.setflags(write=False)
+                body_pose.rotation.setflags(write=False)
+                self._pose_sample, self._pose = reference, body_pose
 
         joystick = self.joystick_guard.update(self.joystick.latest(now_s), self.joystick.health(now_s), now_s)
-        velocity = (
-            joystick_velocity_in_world(joystick.deflection, self.mapping)
-            if np.any(joystick.deflection)
-            else np.zeros(3)
-        )
+        deflection = joystick.deflection
+        mapping = self.mapping
+        if deflection is not self._velocity_deflection or mapping is not self._velocity_mapping:
+            floats = deflection.tolist()
+            self._velocity = (
+                _frozen(np.array(joystick_velocity_from_floats(floats, mapping), dtype=np.float64))
+                if any(floats)
+                else _frozen_zero()
+            )
+            self._velocity_deflection, self._velocity_mapping = deflection, mapping
+        velocity = self._velocity
         body_adapter_dropped = adapter_dropped(self.body)
         joystick_adapter_dropped = adapter_dropped(self.joystick)
         return InputFrame(

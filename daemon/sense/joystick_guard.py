@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 
 from adapters.base import JoystickSample
-from adapters.joystick_mapping import at_rest
+from adapters.joystick_mapping import values_at_rest
 from common.arrays import FloatArray
 from daemon.config.safety import AgeLimits, SafetyConfig
 from daemon.sense.body_guard import (
@@ -28,7 +28,7 @@ from daemon.sense.body_guard import (
     freshness,
     frozen,
     real_number,
-    real_vector,
+    real_vector_and_floats,
 )
 
 JoystickState = Literal["missing", "at_rest", "fresh", "decelerate", "zero", "lost", "unhealthy"]
@@ -70,8 +70,9 @@ class JoystickGuardResult:
     age_s: float | None
 
 
-
 def _buttons(values: object) -> tuple[bool, ...]:
+    if type(values) is tuple and len(values) <= MAX_BUTTONS and all(type(value) is bool for value in values):
+        return values  # the common case, already what the loop below would build
     if not isinstance(values, Sequence) or isinstance(values, str | bytes) or len(values) > MAX_BUTTONS:
         raise SampleRejected("invalid")
     pressed: list[bool] = []
@@ -101,6 +102,8 @@ class JoystickSampleGuard:
         self._limits = age_limits
         self._deadband = deadband
         self._dropped = dict.fromkeys(JOYSTICK_DROP_REASONS, 0)
+        self._dropped_view: Mapping[str, int] | None = None  # the counters' snapshot until the next drop
+        self._zero = frozen(np.zeros(3))  # the unusable deflection (read-only, so one serves every tick)
         self._last_seen: object = None
         self._last_seen_time: object = None
         self._deflection: FloatArray | None = None  # of the last valid sample
@@ -122,6 +125,7 @@ class JoystickSampleGuard:
             return self._result(health, now)
         except Exception:  # defensive: never an exception into the loop; gate and stop instead
             self._dropped["invalid"] += 1
+            self._dropped_view = None
             self._needs_rest = True
             return JoystickGuardResult(
                 frozen(np.zeros(3)), self._at_rest, "lost", True, None, (), self._snapshot(), None
@@ -138,29 +142,36 @@ class JoystickSampleGuard:
 
     def _process(self, sample: object, now_s: float) -> None:
         try:
-            with np.errstate(all="ignore"):
-                deflection = real_vector(getattr(sample, "deflection"), 3)  # noqa: B009 (odd objects)
-                receive_time_s = real_number(getattr(sample, "receive_time_s"))  # noqa: B009
-                buttons = _buttons(getattr(sample, "buttons", ()))
-                if receive_time_s > now_s + FUTURE_TOLERANCE_S:
-                    raise SampleRejected("future_stamp")
-                if not bool(np.all(np.abs(deflection) <= self._limit)):
+            # No np.errstate (it costs more than the checks): nothing numpy does here can warn.
+            deflection, deflection_floats = real_vector_and_floats(getattr(sample, "deflection"), 3)  # noqa: B009
+            receive_time_s = real_number(getattr(sample, "receive_time_s"))  # noqa: B009
+            buttons = _buttons(getattr(sample, "buttons", ()))
+            if receive_time_s > now_s + FUTURE_TOLERANCE_S:
+                raise SampleRejected("future_stamp")
+            for value in deflection_floats:
+                if not abs(value) <= self._limit:
                     raise SampleRejected("out_of_range")
-                if receive_time_s < self._receive_time_s:
-                    raise SampleRejected("out_of_order")  # an old report must not replace a newer one
+            if receive_time_s < self._receive_time_s:
+                raise SampleRejected("out_of_order")  # an old report must not replace a newer one
         except SampleRejected as rejected:
             self._dropped[rejected.reason] += 1
+            self._dropped_view = None
             return
         except Exception:
             self._dropped["invalid"] += 1
+            self._dropped_view = None
             return
         self._deflection = frozen(deflection)
-        self._at_rest = at_rest(deflection, self._deadband)
+        self._at_rest = values_at_rest(deflection_floats, self._deadband)
         self._buttons = buttons
         self._receive_time_s = receive_time_s
 
     def _snapshot(self) -> Mapping[str, int]:
-        return MappingProxyType(dict(self._dropped))
+        # One read-only copy per change of the counters, not per tick.
+        view = self._dropped_view
+        if view is None:
+            view = self._dropped_view = MappingProxyType(dict(self._dropped))
+        return view
 
     def _result(self, health: object, now_s: float) -> JoystickGuardResult:
         reason = None if health is None else str(health)[:_HEALTH_TEXT_LIMIT]
@@ -183,7 +194,7 @@ class JoystickSampleGuard:
             self._needs_rest = False
         deflection = self._deflection
         if deflection is None or state != "fresh" or self._needs_rest:
-            deflection = frozen(np.zeros(3))
+            deflection = self._zero
         return JoystickGuardResult(
             deflection, self._at_rest, state, self._needs_rest, reason, self._buttons, self._snapshot(), age_s
         )
