@@ -13,10 +13,13 @@ Conventions used throughout bodylink:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+from common.arrays import FloatArray
 
 Vec3 = NDArray[np.float64]
 Quat = NDArray[np.float64]
@@ -56,22 +59,29 @@ def quat_to_matrix(quat_xyzw: object) -> Mat3:
 
 def matrix_to_quat(rotation: Mat3) -> Quat:
     """Quaternion (x, y, z, w) of a rotation matrix, with ``w >= 0`` (Shepperd's method)."""
-    m = np.asarray(rotation, dtype=np.float64)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    # The nine entries as floats: the same IEEE operations as on numpy scalars, without their cost.
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(rotation, dtype=np.float64).tolist()
+    trace = m00 + m11 + m22
     if trace > 0.0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = np.array([(m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s])
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = np.array([0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s])
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = np.array([(m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s])
     else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-    q = np.asarray(q / np.linalg.norm(q), dtype=np.float64)
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = np.array([(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s])
+    q = q / norm(q)
     return q if q[3] >= 0.0 else -q
+
+
+def norm(vector: FloatArray) -> float:
+    """Euclidean norm of a 1-D vector: ``np.linalg.norm``'s own arithmetic (``sqrt(v . v)``), the same
+    bits, without its argument handling (it runs several times a tick)."""
+    return math.sqrt(vector.dot(vector))
 
 
 def quat_multiply(a_xyzw: Quat, b_xyzw: Quat) -> Quat:
@@ -102,7 +112,7 @@ def axis_angle_to_matrix(rotation_vector: object) -> Mat3:
 def matrix_to_axis_angle(rotation: Mat3) -> Vec3:
     """Rotation vector (axis times geodesic angle in [0, pi] [rad]) of a rotation matrix."""
     q = matrix_to_quat(rotation)  # w >= 0, so the angle is in [0, pi]
-    sin_half = float(np.linalg.norm(q[:3]))
+    sin_half = norm(q[:3])
     if sin_half < 1e-12:
         return np.zeros(3)
     angle = 2.0 * np.arctan2(sin_half, q[3])

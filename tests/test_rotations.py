@@ -20,6 +20,7 @@ from common.rotations import (
     axis_angle_to_matrix,
     matrix_to_axis_angle,
     matrix_to_quat,
+    norm,
     quat_multiply,
     quat_normalized,
     quat_to_matrix,
@@ -223,3 +224,10 @@ def test_pose_from_position_quat_round_trip(position: np.ndarray, quat: np.ndarr
     pose = RigidPose.from_position_quat(position, quat)
     assert_allclose(pose.position, position)
     assert _same_rotation_quat(pose.quat_xyzw, quat)
+
+
+@given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=8))
+def test_norm_is_numpys_own_to_the_bit(values: list[float]) -> None:
+    """``norm`` stands in for ``np.linalg.norm`` in the tick: it must give the same bits."""
+    vector = np.array(values)
+    assert norm(vector) == float(np.linalg.norm(vector))

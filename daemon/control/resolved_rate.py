@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from common.arrays import FloatArray
-from common.rotations import Mat3, RigidPose, Vec3, matrix_to_axis_angle
+from common.rotations import Mat3, RigidPose, Vec3, matrix_to_axis_angle, norm
 
 
 class ServoLimits(NamedTuple):
@@ -58,9 +58,11 @@ def pose_error_twist(
     gain_per_s: float,
 ) -> FloatArray:
     """Twist ``k [x* - x ; log(R* R^T)]``: linear [m/s] then angular [rad/s], both in W."""
-    position_error = desired_position_in_world - effector_pose_in_world.position
-    rotation_error = matrix_to_axis_angle(desired_rotation_in_world @ effector_pose_in_world.rotation.T)
-    return np.asarray(gain_per_s * np.concatenate([position_error, rotation_error]), dtype=np.float64)
+    twist = np.empty(6)
+    twist[:3] = desired_position_in_world - effector_pose_in_world.position
+    twist[3:] = matrix_to_axis_angle(desired_rotation_in_world @ effector_pose_in_world.rotation.T)
+    twist *= gain_per_s
+    return twist
 
 
 @functools.lru_cache(maxsize=8)
@@ -119,8 +121,8 @@ def limit_scale(joint_velocities_rad_s: FloatArray, jacobian: FloatArray, limits
     if worst_joint > 1.0:
         scale = min(scale, 1.0 / worst_joint)
     effector_twist = jacobian @ joint_velocities_rad_s
-    linear = float(np.linalg.norm(effector_twist[:3]))
-    angular = float(np.linalg.norm(effector_twist[3:]))
+    linear = norm(effector_twist[:3])
+    angular = norm(effector_twist[3:])
     if linear > limits.linear_speed_m_s:
         scale = min(scale, limits.linear_speed_m_s / linear)
     if angular > limits.angular_speed_rad_s:
