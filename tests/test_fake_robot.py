@@ -314,3 +314,27 @@ def test_the_quick_path_is_the_exact_one_bit_for_bit(
         a, b = quick.read_feedback(scaled[-1][0] + 0.3), exact.read_feedback(scaled[-1][0] + 0.3)
         np.testing.assert_array_equal(a.positions_rad, b.positions_rad)
         np.testing.assert_array_equal(a.velocities_rad_s, b.velocities_rad_s)
+
+
+class _CountingSearches(FakeRobot):
+    """The loopback arm counting its exact limit searches."""
+
+    searches = 0
+
+    def _leaves_limits_by(self, *args: object) -> bool:
+        self.searches += 1
+        return super()._leaves_limits_by(*args)  # type: ignore[arg-type]
+
+
+def test_away_from_the_limits_no_limit_search() -> None:
+    """The exact search costs a daemon tick more than the servo itself: at rest, with joints at rest
+    among moving ones, and moving far from the limits, the arm does without it; at a limit it does."""
+    robot = _CountingSearches(TIGHT, lag_s=0.03, latency_s=0.01)
+    for tick in range(200):
+        now_s = tick * 0.005
+        robot.read_feedback(now_s)
+        robot.send_joint_velocities(np.array([0.5, 0.0 if tick < 100 else 0.2, 0.0]), now_s)
+    assert robot.searches == 0
+    robot.send_joint_velocities(np.array([0.0, 5.0, 0.0]), 1.0)
+    robot.read_feedback(1.5)
+    assert robot.searches > 0

@@ -225,7 +225,7 @@ class FakeRobot:
             positions, velocities, commands, self._checked_limits_rad, strict=True
         ):
             reach = max(abs(v0), abs(command)) * duration_s
-            if not lower < position - reach < position + reach < upper:
+            if not (lower < position - reach and position + reach < upper):
                 return False
         lag_s = self.lag_s
         if lag_s <= 0.0:

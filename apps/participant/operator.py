@@ -121,9 +121,9 @@ class SimulatedOperator:
         )
         self._stance: Stance | None = None
         self._thorax: ThoraxKinematics | None = None
-        self._posture = [0.0, 0.0, 0.0, 0.0]  # yaw, pitch, roll [rad], step [m]
-        self._posture_rate = [0.0, 0.0, 0.0, 0.0]  # [rad/s, m/s]
-        self._deflection = [0.0, 0.0, 0.0]
+        self._posture: Floats4 = (0.0, 0.0, 0.0, 0.0)  # yaw, pitch, roll [rad], step [m]
+        self._posture_rate: Floats4 = (0.0, 0.0, 0.0, 0.0)  # [rad/s, m/s]
+        self._deflection: Floats3 = (0.0, 0.0, 0.0)
         self._t_s: float | None = None
         self._seen: deque[StateMessage] = deque(maxlen=2048)
         self._target_index: int | None = None
@@ -296,15 +296,28 @@ class SimulatedOperator:
                 desired = state.desired_position_in_world
                 error = (position[0] - desired[0], position[1] - desired[1], position[2] - desired[2])
                 wanted_rate, wanted_deflection = self._decide(state, error, t_s)
+        # First-order motor response toward the wanted rates, then the posture within its bounds.
         alpha = SMOOTHING_ALPHA
-        posture, rate, deflection = self._posture, self._posture_rate, self._deflection
-        for i in range(4):
-            rate[i] += alpha * (wanted_rate[i] - rate[i])
-            posture[i] += rate[i] * STEP_S
-        for i in range(3):
-            deflection[i] += alpha * (wanted_deflection[i] - deflection[i])
-            posture[i] = _clip(posture[i], POSTURE_LIMITS[i])
-        posture[3] = _clip(posture[3], self.config.body_step_range_m)
+        yaw_rate, pitch_rate, roll_rate, step_rate = self._posture_rate
+        yaw_rate += alpha * (wanted_rate[0] - yaw_rate)
+        pitch_rate += alpha * (wanted_rate[1] - pitch_rate)
+        roll_rate += alpha * (wanted_rate[2] - roll_rate)
+        step_rate += alpha * (wanted_rate[3] - step_rate)
+        self._posture_rate = (yaw_rate, pitch_rate, roll_rate, step_rate)
+        x, y, z = self._deflection
+        self._deflection = (
+            x + alpha * (wanted_deflection[0] - x),
+            y + alpha * (wanted_deflection[1] - y),
+            z + alpha * (wanted_deflection[2] - z),
+        )
+        yaw, pitch, roll, step = self._posture
+        yaw_limit, pitch_limit, roll_limit = POSTURE_LIMITS
+        self._posture = (
+            _clip(yaw + yaw_rate * STEP_S, yaw_limit),
+            _clip(pitch + pitch_rate * STEP_S, pitch_limit),
+            _clip(roll + roll_rate * STEP_S, roll_limit),
+            _clip(step + step_rate * STEP_S, self.config.body_step_range_m),
+        )
 
     def _decide(self, state: StateMessage, error: Floats3, t_s: float) -> tuple[Floats4, Floats3]:
         """Posture rate [rad/s, m/s] and joystick deflection wanted for the perceived error [m]."""

@@ -114,7 +114,7 @@ class Sway:
         frequencies_hz = rng.uniform(0.1, 0.5, size=(4, 2))
         phases_rad = rng.uniform(0.0, 2.0 * np.pi, size=(4, 2))
         amplitudes = (amplitude_rad / 2.0, amplitude_rad / 2.0, amplitude_rad / 2.0, amplitude_m / 2.0)
-        # Per degree of freedom: (amplitude, angular frequency [rad/s] and phase [rad] of each wave).
+        # Per degree of freedom: amplitude, and angular frequency [rad/s] and phase [rad] of each wave.
         self._waves = tuple(
             (
                 amplitudes[i],
@@ -128,11 +128,14 @@ class Sway:
 
     def values_at(self, t_s: float) -> Floats4:
         """The sway (yaw, pitch, roll [rad], step [m]) at time ``t_s`` [s]."""
-        yaw, pitch, roll, step = (
-            amplitude * (math.sin(omega_a * t_s + phase_a) + math.sin(omega_b * t_s + phase_b))
-            for amplitude, omega_a, phase_a, omega_b, phase_b in self._waves
+        sin = math.sin
+        (a0, w0, p0, v0, q0), (a1, w1, p1, v1, q1), (a2, w2, p2, v2, q2), (a3, w3, p3, v3, q3) = self._waves
+        return (
+            a0 * (sin(w0 * t_s + p0) + sin(v0 * t_s + q0)),
+            a1 * (sin(w1 * t_s + p1) + sin(v1 * t_s + q1)),
+            a2 * (sin(w2 * t_s + p2) + sin(v2 * t_s + q2)),
+            a3 * (sin(w3 * t_s + p3) + sin(v3 * t_s + q3)),
         )
-        return yaw, pitch, roll, step
 
     def at(self, t_s: float) -> Posture:
         """The sway posture at time ``t_s`` [s]."""
