@@ -12,6 +12,7 @@ Pure functions: the Jacobian, the poses and the limits are inputs.
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -20,7 +21,8 @@ from common.arrays import FloatArray
 from common.rotations import Mat3, RigidPose, Vec3, matrix_to_axis_angle, norm
 
 
-class ServoLimits(NamedTuple):
+@dataclass(frozen=True)
+class ServoLimits:
     """Caps applied to the servo output.
 
     Attributes:
@@ -29,6 +31,7 @@ class ServoLimits(NamedTuple):
         angular_speed_rad_s: cap on the effector's angular speed [rad/s].
         lower_limits_rad / upper_limits_rad: joint position limits (+-inf for continuous joints) [rad].
         joint_limit_margin_rad: distance from a limit at which motion toward it stops [rad].
+        lower_band_rad / upper_band_rad: where that margin begins (limit +- margin) [rad], derived.
     """
 
     joint_speed_rad_s: FloatArray
@@ -37,6 +40,13 @@ class ServoLimits(NamedTuple):
     lower_limits_rad: FloatArray
     upper_limits_rad: FloatArray
     joint_limit_margin_rad: float
+    lower_band_rad: FloatArray = field(init=False, repr=False)
+    upper_band_rad: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # The same sums the servo made every tick, made once.
+        object.__setattr__(self, "lower_band_rad", self.lower_limits_rad + self.joint_limit_margin_rad)
+        object.__setattr__(self, "upper_band_rad", self.upper_limits_rad - self.joint_limit_margin_rad)
 
 
 class ServoOutput(NamedTuple):
@@ -95,10 +105,28 @@ def clamp_at_joint_limits(
     (its Jacobian column removed) and the rest is solved again: the redundant joints take over, and
     motion away from the limit stays allowed. At most one pass per joint.
     """
+    return _clamp_in_bands(
+        jacobian,
+        twist,
+        damping,
+        joint_positions_rad,
+        lower_limits_rad + margin_rad,
+        upper_limits_rad - margin_rad,
+    )
+
+
+def _clamp_in_bands(
+    jacobian: FloatArray,
+    twist: FloatArray,
+    damping: float,
+    joint_positions_rad: FloatArray,
+    lower_band_rad: FloatArray,
+    upper_band_rad: FloatArray,
+) -> FloatArray:
     velocities = damped_least_squares(jacobian, twist, damping)
-    at_lower = joint_positions_rad <= lower_limits_rad + margin_rad
-    at_upper = joint_positions_rad >= upper_limits_rad - margin_rad
-    if not (at_lower.any() or at_upper.any()):
+    at_lower = joint_positions_rad <= lower_band_rad
+    at_upper = joint_positions_rad >= upper_band_rad
+    if not (at_lower | at_upper).any():
         return velocities  # no joint in a margin: nothing to freeze
     active = np.ones(jacobian.shape[1], dtype=bool)
     for _ in range(jacobian.shape[1]):
@@ -151,14 +179,8 @@ def resolved_rate(
     if joint_positions_rad is None:
         velocities = damped_least_squares(jacobian, twist, damping)
     else:
-        velocities = clamp_at_joint_limits(
-            jacobian,
-            twist,
-            damping,
-            joint_positions_rad,
-            limits.lower_limits_rad,
-            limits.upper_limits_rad,
-            limits.joint_limit_margin_rad,
+        velocities = _clamp_in_bands(
+            jacobian, twist, damping, joint_positions_rad, limits.lower_band_rad, limits.upper_band_rad
         )
     scale = limit_scale(velocities, jacobian, limits)
     return ServoOutput(velocities * scale, twist, scale)
