@@ -12,6 +12,7 @@ report stands is consumed unused, so the last *healthy* sample's age decides the
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -164,6 +165,23 @@ class InputReader(Protocol):
         ...
 
 
+def _pose_of(sample: PoseSample) -> RigidPose:
+    """The sample's pose, read-only: ``RigidPose.from_position_quat``'s arithmetic to the bit (the
+    quaternion normalised by numpy's own norm and division, the matrix of
+    ``common.rotations.quat_to_matrix`` on the same doubles), without numpy scalars per entry."""
+    quat = sample.quat_xyzw
+    x, y, z, w = (quat / math.sqrt(quat.dot(quat))).tolist()
+    rotation = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    position = np.array(sample.position_in_world, dtype=np.float64)
+    return RigidPose(_frozen(position), _frozen(rotation))
+
+
 def _frozen(array: np.ndarray) -> np.ndarray:
     array.setflags(write=False)
     return array
@@ -292,9 +310,7 @@ class LiveInputs:
             if reference is self._pose_sample and self._pose is not None:
                 body_pose = self._pose
             else:
-                body_pose = RigidPose.from_position_quat(reference.position_in_world, reference.quat_xyzw)
-                body_pose.position.setflags(write=False)
-                body_pose.rotation.setflags(write=False)
+                body_pose = _pose_of(reference)
                 self._pose_sample, self._pose = reference, body_pose
 
         joystick = self.joystick_guard.update(self.joystick.latest(now_s), self.joystick.health(now_s), now_s)
