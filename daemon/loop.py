@@ -15,7 +15,10 @@ import numpy as np
 
 from daemon.clock import Clock
 
-LATENESS_WINDOW = 100_000  # ticks kept for percentiles (8 min at 200 Hz), bounded memory
+# Ticks kept for the lateness percentiles: 82 s at 200 Hz, 16 s at 1 kHz (128 KB). Written through
+# once when made (np.full), so its pages are resident from the start: a fixed cost, not RSS growth
+# while it fills (np.zeros pages are committed only as they are first written).
+LATENESS_WINDOW = 16_384
 
 
 @dataclass
@@ -30,7 +33,7 @@ class LoopStats:
 
     ticks: int = 0
     missed_ticks: int = 0
-    _lateness_s: np.ndarray = field(default_factory=lambda: np.zeros(LATENESS_WINDOW))
+    _lateness_s: np.ndarray = field(default_factory=lambda: np.full(LATENESS_WINDOW, 0.0))
 
     def record_lateness(self, lateness_s: float) -> None:
         self._lateness_s[self.ticks % LATENESS_WINDOW] = lateness_s
