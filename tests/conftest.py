@@ -1,4 +1,5 @@
-"""Shared fixtures: the two arm models (built once: parsing a URDF is the slow part) and their servo caps."""
+"""Shared fixtures: the two arm models (built once: parsing a URDF is the slow part) and their servo caps;
+and the ``slow`` mark of the test files whose owners have not marked them yet (see ``SLOW_ELSEWHERE``)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,26 @@ import pytest
 from daemon.config.models import ControlConfig
 from daemon.control.resolved_rate import ServoLimits
 from daemon.control.robot_model import RobotModel
+
+# Slow tests in files that carry no ``slow`` mark of their own yet (each file's owner moves it into the
+# file, as ``pytestmark`` or a decorator, and deletes its line here). Node-id prefixes.
+SLOW_ELSEWHERE = (
+    "test_clock_loop.py",  # real-clock loop runs
+    "test_loop_wake.py",  # real-clock wake-ups
+    "test_pipeline_step.py",  # 10 s simulated trials, four arms and modes
+    "test_safety_properties.py",  # hypothesis over whole pipeline runs
+    "test_simulated_operator.py",  # simulated trials, seed against seed
+    "test_failure_modes_inputs.py",  # simulated loop runs, Zenoh and UDP rigs
+    "test_failure_modes_body_truth.py",  # simulated loop runs, Zenoh and UDP rigs, hypothesis
+    "test_input_guard.py::test_body_guard_invariants",  # hypothesis
+    "test_fake_robot.py::test_results_do_not_depend_on_polling",  # long simulated runs
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.nodeid.removeprefix("tests/").startswith(SLOW_ELSEWHERE):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")

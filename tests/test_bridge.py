@@ -15,7 +15,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -25,9 +24,10 @@ import pytest
 import yaml
 from hypothesis import given
 from hypothesis import strategies as st
+from kit.realtime import free_port, wait_until
+from kit.safety_helpers import SettableBodySource, SettableJoystickSource
 from numpy.testing import assert_allclose
 from pydantic import ValidationError
-from safety_helpers import SettableBodySource, SettableJoystickSource
 
 from adapters.base import AdapterInitError, BodyPoseSource, JoystickSample, JoystickSource, PoseSample
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
@@ -47,6 +47,7 @@ from apps.bridge.publisher import (
     run_at_rate,
     run_bridge,
 )
+from daemon.clock import SimulatedClock
 from daemon.config.models import Config, ZenohConfig
 from daemon.report.zenoh_session import open_session
 from protocol.codec import MAX_PAYLOAD_BYTES
@@ -60,42 +61,10 @@ from protocol.samples import (
     encode_sample,
 )
 
+pytestmark = pytest.mark.slow  # Zenoh sessions and a bridge process
+
 TIMEOUT_S = 8.0
 PREFIX = "bridgetest"
-
-
-class FakeClock:
-    """The daemon clock, moved by hand: receive stamps are exact and staleness is deterministic."""
-
-    def __init__(self, now_s: float = 100.0) -> None:
-        self.now_s = now_s
-
-    def __call__(self) -> float:
-        return self.now_s
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def wait_for(
-    condition: Callable[[], bool],
-    what: str,
-    process: subprocess.Popen[str] | None = None,
-    action: Callable[[], object] | None = None,
-) -> None:
-    """Poll ``condition`` (doing ``action`` each round) until true; fail if ``process`` exits first."""
-    deadline = time.monotonic() + TIMEOUT_S
-    while not condition():
-        if process is not None and process.poll() is not None:
-            raise AssertionError(f"the bridge exited ({process.returncode}): {process.communicate()}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        if action is not None:
-            action()
-        time.sleep(0.005)
 
 
 def newest_is(source: BridgedBodySource, predicate: Callable[[PoseSample], bool]) -> Callable[[], bool]:
@@ -141,8 +110,9 @@ def raw(message: dict[str, Any]) -> bytes:
 
 
 @pytest.fixture
-def clock() -> FakeClock:
-    return FakeClock()
+def clock() -> SimulatedClock:
+    """The daemon clock, moved by hand: receive stamps are exact and staleness is deterministic."""
+    return SimulatedClock()
 
 
 # -- the codec ---------------------------------------------------------------------------------
@@ -227,12 +197,12 @@ def test_config_defaults_and_rejects() -> None:
 
 
 @pytest.mark.parametrize("t_sender_s", [-1e9, 0.0, 1e9])
-def test_body_sample_is_stamped_on_receipt(clock: FakeClock, t_sender_s: float) -> None:
-    source = create_body_source(ZenohBodyInputConfig(), AdapterContext(now_s=clock))
-    assert source.health(clock.now_s) == "no_bridge" and source.latest(clock.now_s) is None
-    clock.now_s = 50.0
-    assert source.handle_payload(raw(body_payload(t_sender_s=t_sender_s)), clock())
-    sample = source.latest(clock.now_s)
+def test_body_sample_is_stamped_on_receipt(clock: SimulatedClock, t_sender_s: float) -> None:
+    source = create_body_source(ZenohBodyInputConfig(), AdapterContext(now_s=clock.now))
+    assert source.health(clock.now()) == "no_bridge" and source.latest(clock.now()) is None
+    clock.advance_to(50.0)
+    assert source.handle_payload(raw(body_payload(t_sender_s=t_sender_s)), clock.now())
+    sample = source.latest(clock.now())
     assert sample is not None
     assert sample.receive_time_s == 50.0  # the sender's clock changes nothing ...
     assert sample.device_time_s == t_sender_s  # ... it travels on for latency figures only
@@ -242,67 +212,68 @@ def test_body_sample_is_stamped_on_receipt(clock: FakeClock, t_sender_s: float) 
     assert source.health(50.0 + 0.26) == "stale"
 
 
-def test_body_health_forwards_the_bridge_and_bad_payloads_are_counted(clock: FakeClock) -> None:
-    source = BridgedBodySource(ZenohBodyInputConfig(stale_after_s=1.0), AdapterContext(now_s=clock))
-    assert source.handle_payload(raw(body_payload(health="bright_light")), clock())
-    assert source.health(clock.now_s) == "bright_light"
-    assert source.handle_payload(raw(body_payload()), clock())
-    good = source.latest(clock.now_s)
+def test_body_health_forwards_the_bridge_and_bad_payloads_are_counted(clock: SimulatedClock) -> None:
+    source = BridgedBodySource(ZenohBodyInputConfig(stale_after_s=1.0), AdapterContext(now_s=clock.now))
+    assert source.handle_payload(raw(body_payload(health="bright_light")), clock.now())
+    assert source.health(clock.now()) == "bright_light"
+    assert source.handle_payload(raw(body_payload()), clock.now())
+    good = source.latest(clock.now())
     for bad in (b"{", raw(body_payload(quat_xyzw=[0.0, 0.0, 0.0, 0.0])), b"[]"):
-        assert not source.handle_payload(bad, clock())
+        assert not source.handle_payload(bad, clock.now())
     assert (source.received, source.dropped) == (2, 3)
-    assert good is not None and source.latest(clock.now_s) is good  # the last good sample stays
+    assert good is not None and source.latest(clock.now()) is good  # the last good sample stays
 
 
-def test_a_flagged_body_sample_is_never_handed_out(clock: FakeClock) -> None:
+def test_a_flagged_body_sample_is_never_handed_out(clock: SimulatedClock) -> None:
     """Only a sample that came without a health reason is a body sample: however the daemon's reads
     of latest() and health() interleave with arrivals, a flagged one never reaches the guard."""
-    source = BridgedBodySource(ZenohBodyInputConfig(stale_after_s=1.0), AdapterContext(now_s=clock))
-    assert source.handle_payload(raw(body_payload(health="occluded")), clock())
-    assert source.health(clock.now_s) == "occluded" and source.latest(clock.now_s) is None
-    clock.now_s = 1.0
-    assert source.handle_payload(raw(body_payload(frame_number=8)), clock())
-    healthy = source.latest(clock.now_s)
-    assert healthy is not None and healthy.frame_number == 8 and source.health(clock.now_s) is None
-    clock.now_s = 1.1
-    assert source.handle_payload(raw(body_payload(frame_number=9, health="occluded")), clock())
-    assert source.latest(clock.now_s) is healthy, "the flagged frame 9 is not handed out"
-    assert source.health(clock.now_s) == "occluded"
+    source = BridgedBodySource(ZenohBodyInputConfig(stale_after_s=1.0), AdapterContext(now_s=clock.now))
+    assert source.handle_payload(raw(body_payload(health="occluded")), clock.now())
+    assert source.health(clock.now()) == "occluded" and source.latest(clock.now()) is None
+    clock.advance_to(1.0)
+    assert source.handle_payload(raw(body_payload(frame_number=8)), clock.now())
+    healthy = source.latest(clock.now())
+    assert healthy is not None and healthy.frame_number == 8 and source.health(clock.now()) is None
+    clock.advance_to(1.1)
+    assert source.handle_payload(raw(body_payload(frame_number=9, health="occluded")), clock.now())
+    assert source.latest(clock.now()) is healthy, "the flagged frame 9 is not handed out"
+    assert source.health(clock.now()) == "occluded"
 
 
-def test_body_quaternion_is_normalised(clock: FakeClock) -> None:
-    source = BridgedBodySource(ZenohBodyInputConfig(), AdapterContext(now_s=clock))
-    source.handle_payload(raw(body_payload(quat_xyzw=[0.0, 0.0, 0.0, 1.005])), clock())
-    sample = source.latest(clock.now_s)
+def test_body_quaternion_is_normalised(clock: SimulatedClock) -> None:
+    source = BridgedBodySource(ZenohBodyInputConfig(), AdapterContext(now_s=clock.now))
+    source.handle_payload(raw(body_payload(quat_xyzw=[0.0, 0.0, 0.0, 1.005])), clock.now())
+    sample = source.latest(clock.now())
     assert sample is not None
     assert_allclose(sample.quat_xyzw, [0.0, 0.0, 0.0, 1.0], atol=1e-15)
 
 
-def test_joystick_silence_at_rest_is_not_a_fault(clock: FakeClock) -> None:
-    source = create_joystick_source(ZenohJoystickInputConfig(stale_after_s=0.1), AdapterContext(now_s=clock))
-    assert source.health(clock.now_s) == "no_bridge"
-    source.handle_payload(raw(joystick_payload(t_sender_s=-5e8)), clock())
-    sample = source.latest(clock.now_s)
-    assert sample is not None and sample.receive_time_s == clock.now_s
+def test_joystick_silence_at_rest_is_not_a_fault(clock: SimulatedClock) -> None:
+    context = AdapterContext(now_s=clock.now)
+    source = create_joystick_source(ZenohJoystickInputConfig(stale_after_s=0.1), context)
+    assert source.health(clock.now()) == "no_bridge"
+    source.handle_payload(raw(joystick_payload(t_sender_s=-5e8)), clock.now())
+    sample = source.latest(clock.now())
+    assert sample is not None and sample.receive_time_s == clock.now()
     assert_allclose(sample.deflection, [0.5, -0.25, 0.0])
     assert sample.buttons == (True, False)
-    assert source.health(clock.now_s + 0.05) is None
-    assert source.health(clock.now_s + 0.15) == "stuck"  # a non-zero value no longer refreshed
-    source.handle_payload(raw(joystick_payload(deflection=[0.0, 0.0, 0.0])), clock())
-    assert source.health(clock.now_s + 60.0) is None  # at rest, silent
-    source.handle_payload(raw(joystick_payload(health="unplugged")), clock())
-    assert source.health(clock.now_s) == "unplugged"
+    assert source.health(clock.now() + 0.05) is None
+    assert source.health(clock.now() + 0.15) == "stuck"  # a non-zero value no longer refreshed
+    source.handle_payload(raw(joystick_payload(deflection=[0.0, 0.0, 0.0])), clock.now())
+    assert source.health(clock.now() + 60.0) is None  # at rest, silent
+    source.handle_payload(raw(joystick_payload(health="unplugged")), clock.now())
+    assert source.health(clock.now()) == "unplugged"
 
 
-def test_sources_satisfy_the_seams_and_need_a_session(clock: FakeClock) -> None:
-    body = create_body_source(ZenohBodyInputConfig(), AdapterContext(now_s=clock))
-    joystick = create_joystick_source(ZenohJoystickInputConfig(name="left"), AdapterContext(now_s=clock))
+def test_sources_satisfy_the_seams_and_need_a_session(clock: SimulatedClock) -> None:
+    body = create_body_source(ZenohBodyInputConfig(), AdapterContext(now_s=clock.now))
+    joystick = create_joystick_source(ZenohJoystickInputConfig(name="left"), AdapterContext(now_s=clock.now))
     assert isinstance(body, BodyPoseSource) and isinstance(joystick, JoystickSource)
     assert joystick.key == Keys("bodylink").bridged_input("joystick", "left")
     with pytest.raises(AdapterInitError, match=r"zenoh\.enabled"):
         body.open()
     with pytest.raises(AdapterInitError):
-        create_body_source(ZenohJoystickInputConfig(), AdapterContext(now_s=clock))  # type: ignore[arg-type]
+        create_body_source(ZenohJoystickInputConfig(), AdapterContext(now_s=clock.now))  # type: ignore[arg-type]
 
 
 # -- the bridge side, without network ----------------------------------------------------------
@@ -434,13 +405,13 @@ def daemon_session() -> Iterator[tuple[Any, int]]:
     session.close()
 
 
-def test_joystick_samples_over_zenoh(daemon_session: tuple[Any, int], clock: FakeClock) -> None:
+def test_joystick_samples_over_zenoh(daemon_session: tuple[Any, int], clock: SimulatedClock) -> None:
     import zenoh
 
     session, port = daemon_session
     source = BridgedJoystickSource(
         ZenohJoystickInputConfig(name="desk"),
-        AdapterContext(now_s=clock, key_prefix=PREFIX, zenoh_session=lambda: session),
+        AdapterContext(now_s=clock.now, key_prefix=PREFIX, zenoh_session=lambda: session),
     )
     source.open()
     bridge_session = open_session(ZenohConfig(prefix=PREFIX, listen=(), connect=(f"tcp/127.0.0.1:{port}",)))
@@ -457,9 +428,9 @@ def test_joystick_samples_over_zenoh(daemon_session: tuple[Any, int], clock: Fak
             device.sample = JoystickSample(np.array([0.0, 0.75, 0.0]), (True,), stamp[0])
             forwarder.poll(stamp[0])
 
-        clock.now_s = 321.0
-        wait_for(lambda: source.received > 0, "a joystick sample", action=deflect)
-        sample = source.latest(clock.now_s)
+        clock.advance_to(321.0)
+        wait_until(lambda: source.received > 0, "a joystick sample", TIMEOUT_S, action=deflect)
+        sample = source.latest(clock.now())
         assert sample is not None and sample.receive_time_s == 321.0 and sample.buttons == (True,)
         assert_allclose(sample.deflection, [0.0, 0.75, 0.0])
     finally:
@@ -478,14 +449,14 @@ def z_up(body: FakeRigidBody) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_natnet_bridge_process_to_daemon(
-    daemon_session: tuple[Any, int], clock: FakeClock, tmp_path: Path
+    daemon_session: tuple[Any, int], clock: SimulatedClock, tmp_path: Path
 ) -> None:
     session, port = daemon_session
     motive = FakeMotiveServer().start()
     motive.set_body(THORAX)
     source = create_body_source(
         ZenohBodyInputConfig(name="motive"),
-        AdapterContext(now_s=clock, key_prefix=PREFIX, zenoh_session=lambda: session),
+        AdapterContext(now_s=clock.now, key_prefix=PREFIX, zenoh_session=lambda: session),
     )
     source.open()
     bridge_config = {
@@ -497,7 +468,7 @@ def test_natnet_bridge_process_to_daemon(
     config_path = tmp_path / "bridge.yaml"
     config_path.write_text(yaml.safe_dump(bridge_config), encoding="utf-8")
     bridge = subprocess.Popen(
-        [sys.executable, "-m", "adapters.bridge", "body", "--config", str(config_path), "--name", "motive"],
+        [sys.executable, "-m", "apps.bridge", "body", "--config", str(config_path), "--name", "motive"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -507,32 +478,37 @@ def test_natnet_bridge_process_to_daemon(
         # counted; a valid one stamped by a clock far in the past or future is stamped on receipt.
         for bad in (b"garbage", raw(body_payload(position_in_world=[0.0, 0.0, math.inf])), b"{}"):
             session.put(source.key, bad)
-        wait_for(lambda: source.dropped == 3, "3 dropped messages")
+        wait_until(lambda: source.dropped == 3, "3 dropped messages", TIMEOUT_S)
         for t_sender_s in (-1e9, 1e9):
-            clock.now_s = 150.0 + t_sender_s / 1e9
+            clock.advance_to(150.0 + t_sender_s / 1e9)
             session.put(source.key, raw(body_payload(t_sender_s=t_sender_s, frame_number=None)))
-            wait_for(newest_is(source, sender_stamp_is(t_sender_s)), "the stamped message")
-            sample = source.latest(clock.now_s)
-            assert sample is not None and sample.receive_time_s == clock.now_s
-            assert source.health(clock.now_s) is None  # not stale: its age is the daemon's own
+            wait_until(newest_is(source, sender_stamp_is(t_sender_s)), "the stamped message", TIMEOUT_S)
+            sample = source.latest(clock.now())
+            assert sample is not None and sample.receive_time_s == clock.now()
+            assert source.health(clock.now()) is None  # not stale: its age is the daemon's own
 
         # Motive -> bridge -> Zenoh -> daemon.
-        clock.now_s = 200.0
+        clock.advance_to(200.0)
         motive.start_streaming(250.0)
-        wait_for(newest_is(source, lambda s: s.frame_number is not None), "a Motive frame", bridge)
-        sample = source.latest(clock.now_s)
+        wait_until(
+            newest_is(source, lambda s: s.frame_number is not None), "a frame", TIMEOUT_S, process=bridge
+        )
+        sample = source.latest(clock.now())
         assert sample is not None
         position, quat = z_up(THORAX)
         assert_allclose(sample.position_in_world, position, atol=1e-7)
         assert_allclose(sample.quat_xyzw, quat, atol=1e-7)
-        assert sample.receive_time_s == 200.0 and source.health(clock.now_s) is None
+        assert sample.receive_time_s == 200.0 and source.health(clock.now()) is None
 
         moved = motive.update_body(1, position_m=(-0.5, 1.25, 0.5))
-        clock.now_s = 201.0
-        wait_for(
-            newest_is(source, lambda s: abs(s.position_in_world[0] + 0.5) < 1e-6), "the moved body", bridge
+        clock.advance_to(201.0)
+        wait_until(
+            newest_is(source, lambda s: abs(s.position_in_world[0] + 0.5) < 1e-6),
+            "the moved body",
+            TIMEOUT_S,
+            process=bridge,
         )
-        sample = source.latest(clock.now_s)
+        sample = source.latest(clock.now())
         assert sample is not None and sample.receive_time_s == 201.0
         assert_allclose(sample.position_in_world, z_up(moved)[0], atol=1e-7)
         assert source.dropped == 3  # the bridge's own messages are all valid
@@ -543,7 +519,7 @@ def test_natnet_bridge_process_to_daemon(
         assert bridge.returncode == 0, err
         assert "published" in out
         assert motive.wait_for_requests(MessageId.DISCONNECT)  # the bridge closed its adapter
-        assert source.health(clock.now_s + 1.0) == "stale"
+        assert source.health(clock.now() + 1.0) == "stale"
     finally:
         if bridge.poll() is None:
             bridge.kill()

@@ -1,6 +1,6 @@
 """SpaceMouse buttons as operator commands (``safety.buttons``), through the real SpaceMouse adapter.
 
-The adapter reads report bytes from a stand-in HID device (tests/spacemouse_fakes.py) once per tick,
+The adapter reads report bytes from a stand-in HID device (tests/kit/spacemouse_fakes.py) once per tick,
 in step with the daemon's loop on the simulated clock; the buttons reach the pipeline in the joystick
 sample and a *new press* (not a held button) becomes the configured command, through the same
 command queue as Zenoh and the command line.
@@ -8,12 +8,15 @@ command queue as Zenoh and the command line.
 
 from __future__ import annotations
 
-from failure_helpers import LoopRun, loopback_config
+import pytest
+from kit.failure_helpers import LoopRun, loopback_config
 from test_failure_modes_inputs import SpaceMouseRig
+
+pytestmark = pytest.mark.slow  # simulated loop runs
 
 
 def _press(rig: SpaceMouseRig, left: bool = False, right: bool = False) -> None:
-    from spacemouse_fakes import button_report
+    from kit.spacemouse_fakes import button_report
 
     rig.device.send(button_report(left=left, right=right))
 
@@ -54,7 +57,7 @@ def test_buttons_do_nothing_unless_configured() -> None:
 def test_a_stop_button_on_a_joystick_that_cannot_report_blocks_arming_in_every_mode() -> None:
     """With ``safety.buttons.stop`` set, the joystick carries a safety control: in body mode too (where
     it drives nothing) an unhealthy joystick (never spoke, unplugged) is a reason not to arm."""
-    from safety_helpers import input_frame, joystick_verdict
+    from kit.safety_helpers import input_frame, joystick_verdict
 
     from common.rotations import RigidPose
     from daemon.decide.gate import arm_problems

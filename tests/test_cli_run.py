@@ -21,9 +21,11 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from helpers_zenoh import loopback_endpoint
+from kit.zenoh_loopback import loopback_endpoint
 
 from apps.cli import EXIT_CONFIG, EXIT_FAILURE, main
+
+pytestmark = pytest.mark.slow  # bodylink processes and full simulated trials
 
 BODYLINK = Path(sys.executable).parent / "bodylink"
 TARGETS = 30  # the default trial: 15 sphere points, each followed by a return to the center

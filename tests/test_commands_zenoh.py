@@ -21,9 +21,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers_zenoh import free_port, hermetic_config, loopback_endpoint, wait_until
 from hypothesis import given
 from hypothesis import strategies as st
+from kit.realtime import free_port, wait_until
+from kit.zenoh_loopback import hermetic_config, loopback_endpoint
 from test_protocol_state import state_document
 
 from apps.commands import cli as cli_commands
@@ -45,6 +46,8 @@ from protocol.commands import (
 from protocol.keys import COMMANDS, Keys
 from protocol.schemas import message_schemas
 from protocol.state import StateMessage, encode_state
+
+pytestmark = pytest.mark.slow  # Zenoh sessions
 
 zenoh = pytest.importorskip("zenoh")
 

@@ -16,7 +16,7 @@ encodings and non-UTF-8 bytes):
   unit-quaternion samples stamped with the daemon's receive time: the NatNet client's datagram
   handler, the HoloLens and bridge subscribers' Zenoh callbacks (``adapters.zenoh_input``, declared
   on a fake session), the command server's queryable callback (fake queries), and the SpaceMouse
-  reader on arbitrary HID reports (``tests/spacemouse_fakes.py`` under the real pyspacemouse parser);
+  reader on arbitrary HID reports (``tests/kit/spacemouse_fakes.py`` under the real pyspacemouse parser);
 - the MCAP reader never raises on arbitrary or damaged files and says where reading stopped.
 """
 
@@ -28,7 +28,6 @@ import functools
 import json
 import math
 import re
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -37,6 +36,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from kit.realtime import wait_until
 from pydantic import ValidationError
 
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
@@ -90,6 +90,8 @@ from protocol.samples import (
     decode_joystick_sample,
 )
 from protocol.state import StateCodecError, StateMessage, decode_state, encode_state
+
+pytestmark = pytest.mark.slow  # many hypothesis examples against every decoder
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SOME = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -672,16 +674,6 @@ def command_server() -> Iterator[tuple[FakeSession, CommandQueue, CommandServer]
     server.close()
 
 
-def _wait_until(predicate: Callable[[], bool], timeout_s: float = 2.0) -> bool:
-    """Bounded poll for the server's replier thread (the only wall-clock wait in this file)."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.0005)
-    return True
-
-
 @SOME
 @given(
     name=st.sampled_from(COMMANDS),
@@ -707,7 +699,7 @@ def test_command_callbacks_never_raise_and_answer_every_query_once(
     for request in queue.drain():  # the loop's side: answer everything submitted
         assert request.name == name and request.origin == "zenoh"
         request.answer(CommandReply(True, "armed"))
-    assert _wait_until(lambda: query.drops > 0), "every query is dropped (closed) in the end"
+    wait_until(lambda: query.drops > 0, "every query dropped (closed) in the end", poll_s=0.0005)
     assert len(query.replies) <= 1
     for reply_key, reply_payload in query.replies:
         assert reply_key == exact
@@ -716,7 +708,7 @@ def test_command_callbacks_never_raise_and_answer_every_query_once(
         assert reply.command == name
         if key != "exact" or (broken and payload is not None):
             assert not reply.accepted and reply.reason == "bad_request"
-    assert _wait_until(lambda: server.answered + server.errors > answered + errors)
+    wait_until(lambda: server.answered + server.errors > answered + errors, "the answer", poll_s=0.0005)
     if reply_fails:
         assert not query.replies
 
@@ -736,7 +728,7 @@ def test_command_callbacks_never_raise_and_answer_every_query_once(
 )
 def test_spacemouse_reader_survives_arbitrary_reports(reports: list[bytes], pad: bool) -> None:
     pytest.importorskip("pyspacemouse", reason="the spacemouse extra is not installed")
-    from spacemouse_fakes import StandInHidBus, StandInHidDevice
+    from kit.spacemouse_fakes import StandInHidBus, StandInHidDevice
 
     from adapters.spacemouse.config import SpaceMouseConfig
     from adapters.spacemouse.device import SpaceMouseSource

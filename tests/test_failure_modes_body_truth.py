@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 import pytest
-from failure_helpers import BridgeRig, LoopRun, MotiveRig, ScriptedBody, loopback_config, setter
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from safety_helpers import SettableBodySource, SettableJoystickSource
+from kit.failure_helpers import BridgeRig, LoopRun, MotiveRig, ScriptedBody, loopback_config, setter
+from kit.safety_helpers import SettableBodySource, SettableJoystickSource
 from test_failure_modes_inputs import (
     EPS,
     TICK_S,
@@ -65,7 +65,7 @@ DESIRED_STEP_BOUND_M = 0.003  # the thorax paths here move the desired point ~0.
 
 @pytest.fixture
 def endpoint() -> str:
-    from helpers_zenoh import loopback_endpoint
+    from kit.zenoh_loopback import loopback_endpoint
 
     return loopback_endpoint()
 

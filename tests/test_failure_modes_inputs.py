@@ -63,7 +63,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from failure_helpers import (
+from kit.failure_helpers import (
     BridgeRig,
     HeadsetRig,
     LoopRun,
@@ -219,7 +219,7 @@ def motive_run(server: FakeMotiveServer, **overrides: Any) -> tuple[LoopRun, Mot
 
 @pytest.fixture
 def endpoint() -> str:
-    from helpers_zenoh import loopback_endpoint
+    from kit.zenoh_loopback import loopback_endpoint
 
     return loopback_endpoint()
 
@@ -744,7 +744,7 @@ class SpaceMouseRig:
 
     def __init__(self, run: LoopRun) -> None:
         pytest.importorskip("pyspacemouse", reason="the spacemouse extra is not installed")
-        from spacemouse_fakes import StandInHidBus, StandInHidDevice
+        from kit.spacemouse_fakes import StandInHidBus, StandInHidDevice
 
         from adapters.registry import AdapterContext
         from adapters.spacemouse.config import SpaceMouseConfig
@@ -766,7 +766,7 @@ class SpaceMouseRig:
         run.every_tick.append(self.feed)
 
     def feed(self, now_s: float) -> None:
-        from spacemouse_fakes import translation_report
+        from kit.spacemouse_fakes import translation_report
 
         if self.push is not None and self.device.is_open():
             self.device.send(translation_report(*self.push))
@@ -776,7 +776,7 @@ class SpaceMouseRig:
         self.bus.unplug(self.device)
 
     def replug(self) -> None:
-        from spacemouse_fakes import StandInHidDevice
+        from kit.spacemouse_fakes import StandInHidDevice
 
         self.device = self.bus.plug(StandInHidDevice(path="hidraw-standin-replugged"))
 

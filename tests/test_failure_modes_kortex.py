@@ -25,8 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from failure_helpers import wait_for
-from kortex_standin import (
+from kit.kortex_standin import (
     ERROR_DEVICE,
     KEEP_ALIVE_INTERVAL_S,
     KEEP_ALIVE_POLL_S,
@@ -35,6 +34,7 @@ from kortex_standin import (
     KServerException,
     StandinGen3,
 )
+from kit.realtime import wait_until
 from pydantic import ValidationError
 
 from adapters.base import AdapterInitError, AdapterOperationError, RobotDescription
@@ -50,6 +50,8 @@ from adapters.registry import AdapterContext
 from daemon.clock import SimulatedClock
 from daemon.config.loader import ConfigError, parse_config
 from daemon.decide.watchdog import THREAD_NAME, LoopWatchdog
+
+pytestmark = pytest.mark.slow  # loop and watchdog threads against the Kortex stand-in
 
 STEP_S = 0.010  # one control tick at 100 Hz
 GEN3 = RobotDescription(
@@ -190,7 +192,7 @@ class WatchdogClock:
             with self._lock:
                 return self._instant_s == self.clock.now() and self._reads >= 2
 
-        wait_for(checked, "a watchdog check at this instant")
+        wait_until(checked, "a watchdog check at this instant", poll_s=0.0002)
 
 
 def test_a_stalled_loop_is_stopped_by_the_daemons_watchdog(
@@ -220,7 +222,7 @@ def test_a_stalled_loop_is_stopped_by_the_daemons_watchdog(
         stops_before = len(arm.named("Stop"))
         refreshes = len(arm.named("RefreshFeedback"))
         stuck_loop.start()  # its tick kicks, commands, then hangs reading the feedback
-        wait_for(lambda: len(arm.named("RefreshFeedback")) > refreshes, "the loop inside RefreshFeedback")
+        wait_until(lambda: len(arm.named("RefreshFeedback")) > refreshes, "the loop in RefreshFeedback")
         stalled_from_s = clock.now()
 
         for _ in range(round(2 * ARM_TIMEOUT_S / STEP_S)):

@@ -25,10 +25,11 @@ from collections.abc import Callable, Iterator
 from typing import Any, Literal
 
 import pytest
-from failure_helpers import HeadsetRig, LoopRun, wait_for
-from helpers_zenoh import hermetic_config, loopback_endpoint, wait_for_count, wait_until
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from kit.failure_helpers import HeadsetRig, LoopRun, wait_in_lockstep
+from kit.realtime import wait_for_count, wait_until
+from kit.zenoh_loopback import hermetic_config, loopback_endpoint
 from numpy.testing import assert_allclose
 from pydantic import Field
 
@@ -54,6 +55,8 @@ from protocol.samples import (
     decode_joystick_sample,
 )
 from protocol.schemas import message_schemas
+
+pytestmark = pytest.mark.slow  # Zenoh sessions
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -385,11 +388,11 @@ def test_fm_arming_on_a_unity_headset_needs_its_liveliness_token(endpoint: str) 
         def feed(now_s: float) -> None:  # one Unity pose per tick, W_AR = W, standing still
             received = source.received
             app.publish_pose((0.6, 0.0, 0.4), (0.0, 0.0, 0.0, 1.0), tracking=None)
-            wait_for(lambda: source.received > received, "the Unity pose")
+            wait_in_lockstep(lambda: source.received > received, "the Unity pose")
 
         def token() -> None:
             app.set_alive(True)
-            wait_for(lambda: source.health(0.0) != "no_headset", "the liveliness token")
+            wait_in_lockstep(lambda: source.health(0.0) != "no_headset", "the liveliness token")
 
         run.every_tick.append(feed)
         run.arm_at(0.2)  # poses fresh, no token: refused

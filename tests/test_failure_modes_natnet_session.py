@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-from failure_helpers import LoopRun, MotiveRig, speed, wait_for
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from kit.failure_helpers import LoopRun, MotiveRig, speed, wait_in_lockstep
 
 from adapters.natnet.client import NatNetBodySource, create
 from adapters.natnet.config import NatNetConfig
@@ -58,6 +58,8 @@ from apps.motive_feed import world_pose_to_motive
 from common.arrays import FloatArray
 from daemon.clock import SimulatedClock
 from protocol.state import StateMessage
+
+pytestmark = pytest.mark.slow  # UDP sessions fed in lockstep with the loop
 
 EPS = 1e-9
 RETRY_S = 0.2  # the adapter's connect_retry_s in the daemon runs: it reconnects soon after a restart
@@ -120,7 +122,7 @@ class RestartingMotiveRig(MotiveRig):
         self.server.update_body(self.thorax_id, position_m=position, quat_xyzw=quat)
         before = source.frames_received
         number = self.server.send_frame().frame_number
-        wait_for(lambda: source.frames_received > before, f"frame {number}")
+        wait_in_lockstep(lambda: source.frames_received > before, f"frame {number}")
         self.frames_sent.append((now_s, number))
 
 
@@ -244,7 +246,7 @@ def open_source(motive: FakeMotiveServer, clock: SimulatedClock) -> Iterator[Cal
         source = create(NatNetConfig.model_validate(settings), AdapterContext(now_s=clock.now))
         source.open()
         sources.append(source)
-        wait_for(lambda: source.binding.body_id is not None, "the handshake and the first resolution")
+        wait_in_lockstep(lambda: source.binding.body_id is not None, "the handshake and the first resolution")
         return source
 
     yield make
@@ -256,7 +258,7 @@ def deliver(source: NatNetBodySource, server: FakeMotiveServer, **flags: bool) -
     """Send one frame and wait until the adapter has decoded it."""
     before = source.frames_received
     frame = server.send_frame(**flags)
-    wait_for(lambda: source.frames_received > before, f"frame {frame.frame_number}")
+    wait_in_lockstep(lambda: source.frames_received > before, f"frame {frame.frame_number}")
     return frame
 
 
@@ -274,11 +276,11 @@ def assert_sample_is(source: NatNetBodySource, frame: FrameOfData, body: FakeRig
 def let_it_reconnect(source: NatNetBodySource, server: FakeMotiveServer, clock: SimulatedClock) -> None:
     """Frames stopped for longer than the retry period: the client connects again (to the new process)."""
     clock.advance(source.config.connect_retry_s + 0.01)
-    wait_for(lambda: bool(server.clients), "the reconnect")
+    wait_in_lockstep(lambda: bool(server.clients), "the reconnect")
 
 
 def wait_resolved(source: NatNetBodySource, after_session: int) -> None:
-    wait_for(
+    wait_in_lockstep(
         lambda: source.binding.session > after_session and source.binding.problem != "no_model_def",
         "the model definitions of the new session",
     )
@@ -330,7 +332,7 @@ def test_frame_counter_restart_alone_requests_the_model_list(
     late = replace(motive.next_frame(), frame_number=last.frame_number - 3)
     before = source.frames_received
     motive.send_raw(encode_packet(MessageId.FRAMEOFDATA, encode_frame_of_data(late, motive.natnet_version)))
-    wait_for(lambda: source.frames_received > before, "the late frame")
+    wait_in_lockstep(lambda: source.frames_received > before, "the late frame")
     assert source.binding.session == session
     # The new process reaches the client without a connect (as multicast frames do): no SERVERINFO,
     # only the frame counter starting again says it is another session.

@@ -53,6 +53,8 @@ from daemon.record.repair import REPAIR_METADATA, RepairError, RepairResult, rep
 from daemon.record.writer import CHUNK_SIZE_BYTES
 from protocol.state import decode_state
 
+pytestmark = pytest.mark.slow  # recorded runs, repaired at every truncation point
+
 # A tick, and what a loaded machine may take within it, between the last state seen and its write [s].
 WRITE_SLACK_S = 0.1
 

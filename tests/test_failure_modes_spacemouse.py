@@ -1,7 +1,7 @@
 """Failure modes of the SpaceMouse against the real devices (issue 8, items 14-20), over the real adapter.
 
 Every case drives the real :class:`~adapters.spacemouse.device.SpaceMouseSource` (pyspacemouse's own
-report parser) through the HID stand-in of tests/spacemouse_fakes.py: each model's interfaces and
+report parser) through the HID stand-in of tests/kit/spacemouse_fakes.py: each model's interfaces and
 report layout (the Universal Receiver's five interfaces, only one of which speaks), several devices
 on one bus, the kernel's 63-report queue. Time is a simulated clock. Where the case is about the arm,
 the real loop runs (:class:`LoopRun`) with the adapter as its joystick, read once per tick.
@@ -30,8 +30,8 @@ from numpy.testing import assert_allclose
 
 pytest.importorskip("pyspacemouse", reason="the spacemouse extra is not installed (pip install pyspacemouse)")
 
-from failure_helpers import LoopRun, loopback_config, setter, speed
-from spacemouse_fakes import (
+from kit.failure_helpers import LoopRun, loopback_config, setter, speed
+from kit.spacemouse_fakes import (
     KERNEL_QUEUE_REPORTS,
     WIRELESS_RECEIVER_PRODUCT_ID,
     StandInHidBus,
@@ -45,6 +45,7 @@ from spacemouse_fakes import (
 )
 from test_failure_modes_inputs import TICK_S, arm_replies, assert_moving, stop_window
 
+from adapters import registry
 from adapters.base import AdapterInitError
 from adapters.joystick_mapping import JoystickMappingConfig, at_rest
 from adapters.registry import AdapterContext
@@ -62,6 +63,8 @@ from daemon.clock import SimulatedClock
 from daemon.config import Config, load_config
 from daemon.config.safety import AgeLimits, SafetyConfig
 from daemon.sense.joystick_guard import JoystickSampleGuard
+
+pytestmark = pytest.mark.slow  # simulated loop runs
 
 REPO = Path(__file__).resolve().parents[1]
 LAB_CONFIG = REPO / "config.lab.yaml"
@@ -113,32 +116,43 @@ def reader_of() -> Iterator[Any]:
 
 
 class MouseRig:
-    """The real adapter as the loop's joystick (read once per tick), on one stand-in device."""
+    """The real adapter as the loop's joystick (read once per tick), on one stand-in device.
 
-    def __init__(self, run: LoopRun, mouse: StandInSpaceMouse, **adapter: object) -> None:
+    :meth:`start` builds the loop with this adapter in its joystick slot (by injection).
+    """
+
+    def __init__(self, mouse: StandInSpaceMouse, **adapter: object) -> None:
         self.mouse = mouse
         self.bus = StandInHidBus(mouse)
+        self._adapter = SpaceMouseConfig.model_validate(adapter)
+        self.source: SpaceMouseSource | None = None
+        self.push: tuple[int, int, int] | None = None  # raw HID translation, repeated every tick
+        self.reading = True  # False: the reader thread is stalled
+
+    def _create(self, slot: str, slot_config: Any, context: AdapterContext) -> Any:
+        if slot != "joystick":
+            return registry.create(slot, slot_config, context)
         self.source = SpaceMouseSource(
-            SpaceMouseConfig.model_validate(adapter),
-            AdapterContext(now_s=run.daemon.clock.now, config=run.daemon.config),
+            self._adapter,
+            context,
             enumerate_hid=self.bus.enumerate,
             port_of=self.bus.port_of,
             start_reader=False,
         )
-        self.source.open()
-        run.pipeline.inputs.joystick = self.source
-        self.push: tuple[int, int, int] | None = None  # raw HID translation, repeated every tick
-        self.reading = True  # False: the reader thread is stalled
+        return self.source
+
+    def start(self, config: Config) -> LoopRun:
+        """The loop, its joystick this adapter (the daemon opens and closes it)."""
+        run = LoopRun.start(config, create_adapter=self._create)
         run.every_tick.append(self.feed)
+        return run
 
     def feed(self, now_s: float) -> None:
         if self.push is not None:
             self.mouse.push(*self.push)
         if self.reading:
+            assert self.source is not None
             self.source.poll_once()
-
-    def close(self) -> None:
-        self.source.close()
 
 
 # == 14. The Universal Receiver speaks on one of five interfaces ==========================================
@@ -200,9 +214,9 @@ def test_fm14_a_device_that_never_spoke_says_so_and_one_touch_clears_it(reader_o
 
 def test_fm14_arming_needs_a_device_that_has_spoken() -> None:
     config = loopback_config("joystick", task={"enabled": False})
-    with LoopRun.start(config) as run:
-        receiver = universal_receiver(None)
-        mouse = MouseRig(run, receiver, never_spoke_after_s=1.0)
+    receiver = universal_receiver(None)
+    mouse = MouseRig(receiver, never_spoke_after_s=1.0)
+    with mouse.start(config) as run:
         run.arm_at(1.2)  # silent since the start: refused
         run.at(1.3, setter(receiver, "speaking", receiver.interfaces[1]))
         run.at(1.3, setter(mouse, "push", (0, 0, 0)))  # touched: zero reports on interface 1
@@ -210,7 +224,6 @@ def test_fm14_arming_needs_a_device_that_has_spoken() -> None:
         run.arm_at(1.4)
         run.at(1.45, setter(mouse, "push", (200, 0, 0)))
         run.run(1.8)
-        mouse.close()
     assert arm_replies(run) == [(1.2, False, "joystick_never_spoke"), (1.4, True, None)]
     assert run.first(lambda s: True, from_s=1.2).sources.joystick.health == "never_spoke"
     assert_moving(run, 1.75)  # the Wireless on interface 1 drives the arm
@@ -270,15 +283,14 @@ def test_fm15_the_pro_keys_are_their_hid_usages(reader_of: Any) -> None:
 
 def test_fm15_the_lab_stop_button_stops_a_wireless_through_the_receiver() -> None:
     config = loopback_config("joystick", task={"enabled": False}, safety={"buttons": {"arm": 0, "stop": 1}})
-    with LoopRun.start(config) as run:
-        receiver = universal_receiver("wireless")
-        mouse = MouseRig(run, receiver)
+    receiver = universal_receiver("wireless")
+    mouse = MouseRig(receiver)
+    with mouse.start(config) as run:
         run.at(0.2, lambda: receiver.press(0))  # left: arm
         run.at(0.25, lambda: receiver.press())
         run.at(0.3, setter(mouse, "push", (150, 0, 0)))
         run.at(0.8, lambda: receiver.press(1))  # right: stop (index 1, as config.lab.yaml says)
         run.run(1.2)
-        mouse.close()
     armed = run.first(lambda s: s.status == "armed")
     assert 0.2 <= armed.t <= 0.2 + 2 * TICK_S
     assert_moving(run, 0.75)
@@ -500,15 +512,14 @@ def test_fm19_a_leftover_inside_the_deadband_then_silence_is_rest_not_stuck() ->
     config = loopback_config("joystick", task={"enabled": False})
     deadband = config.inputs.joystick_mapping.deadband
     leftover = int(0.9 * deadband * FULL)  # a spring that does not quite centre
-    with LoopRun.start(config) as run:
-        mouse = MouseRig(run, compact())
+    mouse = MouseRig(compact())
+    with mouse.start(config) as run:
         run.at(0.05, setter(mouse, "push", (0, 0, 0)))
         run.arm_at(0.1)
         run.at(0.15, setter(mouse, "push", (200, 0, 0)))
         run.at(0.6, setter(mouse, "push", (leftover, 0, 0)))  # released, the last report is not zero
         run.at(0.65, setter(mouse, "push", None))  # ... and the device goes silent
         run.run(1.8)
-        mouse.close()
     assert all(s.status == "armed" for s in run.between(0.12, 1.79)), "no stop at rest (1.8: the run ends)"
     assert all(s.sources.joystick.health is None for s in run.between(0.65, 1.8))
     held = [s.desired_position_in_world for s in run.between(0.7, 1.8)]
@@ -572,8 +583,8 @@ def test_fm20_a_full_queue_is_not_published_as_fresh(reader_of: Any) -> None:
 
 def test_fm20_a_reader_stall_while_armed_stops_and_the_backlog_does_not_move_the_arm() -> None:
     config = loopback_config("joystick", task={"enabled": False})
-    with LoopRun.start(config) as run:
-        mouse = MouseRig(run, wireless())
+    mouse = MouseRig(wireless())
+    with mouse.start(config) as run:
         run.at(0.05, setter(mouse, "push", (0, 0, 0)))
         run.arm_at(0.1)
         run.at(0.15, setter(mouse, "push", (200, 0, 0)))
@@ -583,7 +594,6 @@ def test_fm20_a_reader_stall_while_armed_stops_and_the_backlog_does_not_move_the
         run.at(1.0, setter(mouse, "reading", True))
         run.arm_at(1.2)
         run.run(1.4)
-        mouse.close()
     began = run.first(lambda s: s.status != "armed", from_s=0.5)
     assert began.stop_reason == "joystick_stale"
     assert 0.5 + 0.05 - 1e-6 <= began.t <= 0.5 + 0.05 + 2 * TICK_S

@@ -36,19 +36,20 @@ from typing import Any
 
 import numpy as np
 import pytest
-from failure_helpers import (
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from kit.failure_helpers import (
     LoopRun,
     MotiveRig,
     ScriptedJoystick,
-    TappedRobot,
     loopback_config,
     setter,
     speed,
 )
-from helpers_zenoh import wait_until
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from kit.realtime import wait_until
+from kit.robot_tap import RobotTap, tapping
 
+from adapters import registry
 from adapters.base import BodyPoseSource, PoseSample
 from adapters.natnet.fake_motive import FakeMotiveServer
 from daemon.clock import MonotonicClock, SimulatedClock
@@ -59,8 +60,9 @@ from daemon.limit.output_limiter import OutputLimits, limit_command, speed_cap_s
 from daemon.limit.stop_profile import DEADLINE_DECELERATION_BOUND_RAD_S2
 from daemon.record import read_recording
 from daemon.runtime import Daemon
-from daemon.sense.input_frame import LiveInputs
 from protocol.state import StateMessage
+
+pytestmark = pytest.mark.slow  # real-clock runs
 
 TICK_S = 0.005
 EPS = 1e-9
@@ -88,10 +90,10 @@ class StallingBody:
         self.left_s: float | None = None
 
     def open(self) -> None:
-        return None
+        self.inner.open()
 
     def close(self) -> None:
-        return None
+        self.inner.close()
 
     def latest(self, now_s: float) -> PoseSample | None:
         if self.trigger.is_set() and self.entered_s is None and self.when():
@@ -121,16 +123,23 @@ class RealClockRun:
             sections["record"] = {"path": str(record_path), "flush_interval_s": 0.1}
         config = loopback_config("joystick", **sections)
         self.config = config
-        self.daemon = Daemon(config, MonotonicClock(config.loop.spin_s))
-        self.tap = TappedRobot.install(self.daemon)
-        inputs = self.daemon.pipeline.inputs
-        assert isinstance(inputs, LiveInputs)
-        self.joystick = ScriptedJoystick(inputs.joystick)
-        self.joystick.override = REST
-        inputs.joystick = self.joystick
-        supervisor = self.daemon.pipeline.supervisor
-        self.body = StallingBody(inputs.body, lambda: supervisor.status == stall_in)
-        inputs.body = self.body
+        built: dict[str, Any] = {}
+
+        def create(slot: str, slot_config: Any, context: registry.AdapterContext) -> Any:
+            adapter = registry.create(slot, slot_config, context)
+            if slot == "joystick":
+                adapter = ScriptedJoystick(adapter)
+                adapter.override = REST
+            elif slot == "body":
+                adapter = StallingBody(adapter, lambda: self.daemon.pipeline.supervisor.status == stall_in)
+            built[slot] = adapter
+            return adapter
+
+        taps: list[RobotTap] = []
+        self.daemon = Daemon(config, MonotonicClock(config.loop.spin_s), create_adapter=tapping(taps, create))
+        self.tap = taps[0]
+        self.joystick: ScriptedJoystick = built["joystick"]
+        self.body: StallingBody = built["body"]
         self.states: list[StateMessage] = []
         self.daemon.pipeline.displays.append(self.states.append)
         self.errors: list[BaseException] = []
@@ -268,10 +277,10 @@ def test_the_supervisor_decides_what_a_stall_means() -> None:
 
 
 def test_a_reported_stall_refuses_the_arm_of_its_tick_only() -> None:
-    with LoopRun.start(loopback_config("joystick", task={"enabled": False})) as run:
-        joystick = ScriptedJoystick(run.pipeline.inputs.joystick)
+    config = loopback_config("joystick", task={"enabled": False})
+    with LoopRun.start(config, joystick=ScriptedJoystick) as run:
+        joystick = run.joystick
         joystick.override = REST
-        run.pipeline.inputs.joystick = joystick
         pipeline = run.pipeline
 
         def stall_with_an_arm_in_it() -> None:
@@ -369,10 +378,9 @@ def test_a_stale_body_stop_ramps_to_exactly_zero_at_the_zero_deadline_without_a_
 
 
 def test_an_operator_stop_keeps_the_normal_stop_deceleration() -> None:
-    run = LoopRun.start(loopback_config("joystick", task={"enabled": False}))
-    joystick = ScriptedJoystick(run.pipeline.inputs.joystick)
+    run = LoopRun.start(loopback_config("joystick", task={"enabled": False}), joystick=ScriptedJoystick)
+    joystick = run.joystick
     joystick.override = REST
-    run.pipeline.inputs.joystick = joystick
     with run:
         run.arm_at(0.05)
         run.at(0.1, setter(joystick, "override", X))

@@ -86,16 +86,18 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from failure_helpers import (
+from kit.failure_helpers import (
     LoopRun,
     ScriptedBody,
     ScriptedJoystick,
-    TappedRobot,
     deep_merge,
     loopback_config,
     speed,
+    wrapping,
 )
-from helpers_zenoh import hermetic_config, loopback_endpoint, wait_until
+from kit.realtime import wait_until
+from kit.robot_tap import RobotTap, tapping
+from kit.zenoh_loopback import hermetic_config, loopback_endpoint
 
 from adapters.base import BodyPoseSource, PoseSample
 from adapters.loopback import fake_robot
@@ -111,6 +113,8 @@ from daemon.record import read_recording
 from daemon.runtime import Daemon
 from daemon.sense.input_frame import LiveInputs
 from protocol.state import StateMessage, decode_state
+
+pytestmark = pytest.mark.slow  # real-clock runs, daemon processes, simulated trials
 
 BODYLINK = Path(sys.executable).parent / "bodylink"
 TICK_S = 0.005
@@ -135,10 +139,9 @@ def joystick_run(
     sections: dict[str, Any] = {"task": {"enabled": False}, **overrides}
     if start_deg is not None:
         sections["robot"] = {"start_joint_positions_deg": list(start_deg)}
-    run = LoopRun.start(loopback_config("joystick", **sections))
-    joystick = ScriptedJoystick(run.pipeline.inputs.joystick)
+    run = LoopRun.start(loopback_config("joystick", **sections), joystick=ScriptedJoystick)
+    joystick: ScriptedJoystick = run.joystick
     joystick.override = REST
-    run.pipeline.inputs.joystick = joystick
     return run, joystick
 
 
@@ -618,10 +621,10 @@ class BlockingBody:
         self.entered = threading.Event()
 
     def open(self) -> None:
-        return None
+        self.inner.open()
 
     def close(self) -> None:
-        return None
+        self.inner.close()
 
     def latest(self, now_s: float) -> PoseSample | None:
         if self.trigger.is_set() and self.entered_s is None:
@@ -643,15 +646,15 @@ def test_fm14_blocked_loop_is_stopped_by_the_watchdog() -> None:
         simulated_operator={"arm_after_s": 0.05},
         safety={"watchdog_timeout_s": 0.2},  # 2x the default: a busy test machine alone does not trip it
     )
-    daemon = Daemon(config, MonotonicClock(config.loop.spin_s))
-    tap = TappedRobot.install(daemon)
+    taps: list[RobotTap] = []
+    create = wrapping(body=lambda inner: BlockingBody(inner, block_s=1.0), joystick=ScriptedJoystick)
+    daemon = Daemon(config, MonotonicClock(config.loop.spin_s), create_adapter=tapping(taps, create))
+    tap = taps[0]
     assert isinstance(tap.inner, FakeRobot)
     inputs = live_inputs(daemon)
-    joystick = ScriptedJoystick(inputs.joystick)
+    joystick: ScriptedJoystick = inputs.joystick
     joystick.override = REST
-    inputs.joystick = joystick
-    body = BlockingBody(inputs.body, block_s=1.0)
-    inputs.body = body
+    body: BlockingBody = inputs.body
     states: list[StateMessage] = []
     daemon.pipeline.displays.append(states.append)
     errors: list[BaseException] = []
@@ -948,11 +951,13 @@ class DyingDeviceBody:
         self.thread = threading.Thread(target=self._receive, name=self.THREAD_NAME, daemon=True)
 
     def open(self) -> None:
+        self.inner.open()
         self.thread.start()
 
     def close(self) -> None:
         self.die.set()
         self.thread.join(WAIT_S)
+        self.inner.close()
 
     def _receive(self) -> None:
         self.die.wait()
@@ -976,12 +981,10 @@ async def _dying_task() -> None:
 def test_fm17_background_death_is_a_fault_and_a_controlled_stop(
     kind: str, caplog: pytest.LogCaptureFixture
 ) -> None:
-    run = LoopRun.start(loopback_config("dual"))
+    run = LoopRun.start(loopback_config("dual"), body=DyingDeviceBody if kind == "device_thread" else None)
     die_at_s = 3.0
     if kind == "device_thread":
-        body = DyingDeviceBody(run.pipeline.inputs.body)
-        body.open()
-        run.pipeline.inputs.body = body
+        body: DyingDeviceBody = run.body  # opened by the daemon: its thread runs
         name, message, where = body.THREAD_NAME, "ConnectionResetError: mocap socket reset", "_receive"
 
         def kill() -> None:
@@ -1057,9 +1060,8 @@ def fingerprint(states: list[StateMessage]) -> list[tuple[Any, ...]]:
 
 def stale_body_run(wall: WallClock | None) -> list[tuple[Any, ...]]:
     """The participant moves the arm; the body stream pauses at 2.0 s (a stale-body stop)."""
-    run = LoopRun.start(loopback_config("dual"))
-    body = ScriptedBody(run.pipeline.inputs.body)
-    run.pipeline.inputs.body = body
+    run = LoopRun.start(loopback_config("dual"), body=ScriptedBody)
+    body: ScriptedBody = run.body
     run.arm_at(0.3)
 
     def pause() -> None:
@@ -1095,11 +1097,10 @@ def real_clock_stale_delay(wall: WallClock | None) -> tuple[float, list[str]]:
     config = loopback_config(
         "joystick", task={"enabled": False}, safety={"watchdog_timeout_s": RELAXED_WATCHDOG_S}
     )
-    daemon = Daemon(config, MonotonicClock(config.loop.spin_s))
-    inputs = live_inputs(daemon)
-    joystick = ScriptedJoystick(inputs.joystick)
+    clock = MonotonicClock(config.loop.spin_s)
+    daemon = Daemon(config, clock, create_adapter=wrapping(joystick=ScriptedJoystick))
+    joystick: ScriptedJoystick = live_inputs(daemon).joystick
     joystick.override = REST
-    inputs.joystick = joystick
     states: list[StateMessage] = []
     daemon.pipeline.displays.append(states.append)
     start_s = daemon.clock.now()

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import json
 import math
-import socket
-import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
 import pytest
+from kit.realtime import wait_until
+from kit.zenoh_loopback import loopback_endpoint
 from numpy.testing import assert_allclose
 from pydantic import ValidationError
 
@@ -35,27 +35,9 @@ from protocol.headset import (
     headset_pose_schema,
 )
 
+pytestmark = pytest.mark.slow  # Zenoh sessions
+
 zenoh = pytest.importorskip("zenoh")
-
-TIMEOUT_S = 5.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def wait_for(condition: Callable[[], bool], action: Callable[[], object] | None = None) -> None:
-    """Poll ``condition`` (doing ``action`` each round, e.g. publish) until true or the timeout."""
-    deadline = time.monotonic() + TIMEOUT_S
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError("timed out waiting for the headset over Zenoh")
-        if action is not None:
-            action()
-        time.sleep(0.01)
-
 
 def yaw_quat(angle_deg: float) -> tuple[float, float, float, float]:
     half = math.radians(angle_deg) / 2.0
@@ -84,7 +66,7 @@ def clock() -> SimulatedClock:
 
 @pytest.fixture
 def endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
+    return loopback_endpoint()
 
 
 @pytest.fixture
@@ -109,14 +91,14 @@ def source(daemon_session: Any, clock: SimulatedClock) -> Iterator[HoloLensBodyS
 def headset(endpoint: str, source: HoloLensBodySource) -> Iterator[FakeHeadset]:
     app = FakeHeadset(connect=[endpoint], key_prefix="test/bodylink")
     app.open()
-    wait_for(lambda: source.health(0.0) != "no_headset")
+    wait_until(lambda: source.health(0.0) != "no_headset", "the headset over Zenoh")
     yield app
     app.close()
 
 
 def publish_until_received(source: HoloLensBodySource, publish: Callable[[], object]) -> PoseSample:
     before = source.received
-    wait_for(lambda: source.received > before, publish)
+    wait_until(lambda: source.received > before, "the pose over Zenoh", action=publish)
     sample = source.latest(0.0)
     assert sample is not None
     return sample
@@ -153,9 +135,9 @@ def test_both_conventions_give_the_same_pose_in_world(
 def test_liveliness_tracks_the_headset_app(source: HoloLensBodySource, endpoint: str) -> None:
     assert source.health(0.0) == "no_headset"
     with FakeHeadset(connect=[endpoint], key_prefix="test/bodylink"):
-        wait_for(lambda: source.health(0.0) is None)
+        wait_until(lambda: source.health(0.0) is None, "the headset over Zenoh")
         assert source.headset_connected
-    wait_for(lambda: source.health(0.0) == "no_headset")
+    wait_until(lambda: source.health(0.0) == "no_headset", "the headset gone")
     assert not source.headset_connected
 
 
@@ -165,7 +147,7 @@ def test_bad_payloads_are_dropped_and_counted(source: HoloLensBodySource, headse
     oversized = json.dumps(valid_payload()).encode() + b" " * MAX_PAYLOAD_BYTES  # valid JSON, too big
     for payload in (b"{not json", nan_payload, oversized):
         headset.publish_raw(payload)
-    wait_for(lambda: source.dropped >= 3)
+    wait_until(lambda: source.dropped >= 3, "3 drops")
     assert source.dropped == 3
     assert source.last_drop_reason == "oversized"  # the newest drop's reason (the oversized one)
     assert source.latest(0.0) is None  # nothing of them got through
@@ -193,9 +175,10 @@ def test_relocalization_is_reported(
 
 def test_lost_tracking_is_reported_and_not_used(source: HoloLensBodySource, headset: FakeHeadset) -> None:
     tracked = publish_until_received(source, lambda: headset.publish_pose((0.0, 0.0, 1.6), yaw_quat(0.0)))
-    wait_for(
+    wait_until(
         lambda: source.health(0.0) == "tracking_lost",
-        lambda: headset.publish_pose((5.0, 5.0, 5.0), yaw_quat(90.0), tracking="lost"),
+        "the lost tracking",
+        action=lambda: headset.publish_pose((5.0, 5.0, 5.0), yaw_quat(90.0), tracking="lost"),
     )
     assert source.latest(0.0) is tracked
     assert source.lost_poses >= 1

@@ -10,13 +10,14 @@ import struct
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from kortex_standin import ARMSTATE_IN_FAULT, StandinGen3
+from kit.kortex_standin import ARMSTATE_IN_FAULT, StandinGen3
+from kit.realtime import wait_until
 from pydantic import ValidationError
 
 from adapters.base import (
@@ -405,13 +406,6 @@ def test_a_stop_drops_the_pending_command(
     assert index_of(arm.sent_speeds()[-1]) == 3
 
 
-def wait_for(condition: Callable[[], bool], timeout_s: float = 2.0) -> None:
-    deadline_s = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline_s, "timed out"
-        time.sleep(0.001)
-
-
 def test_a_command_overtaken_by_a_watchdog_stop_is_dropped(clock: SimulatedClock, arm: StandinGen3) -> None:
     """The loop thread is stuck in a call; a watchdog thread stops the arm meanwhile. The command the
     loop was about to send when it got stuck must not restart the arm afterwards."""
@@ -423,9 +417,9 @@ def test_a_command_overtaken_by_a_watchdog_stop_is_dropped(clock: SimulatedClock
     sender = threading.Thread(target=robot.send_joint_velocities, args=(SPEEDS_RAD_S, clock.now()))
     try:
         reader.start()
-        wait_for(lambda: bool(arm.named("RefreshFeedback")))
+        wait_until(lambda: bool(arm.named("RefreshFeedback")), "the loop in RefreshFeedback", poll_s=0.001)
         sender.start()
-        wait_for(lambda: robot._throttle._last_send_s == clock.now())  # taken, waiting for the call slot
+        wait_until(lambda: robot._throttle._last_send_s == clock.now(), "the slot taken", poll_s=0.001)
         robot.stop()  # does not wait for the stuck call beyond 2 x rpc_timeout
     finally:
         release.set()

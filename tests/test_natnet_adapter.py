@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
+from kit.realtime import wait_until
 from pydantic import ValidationError
 
 from adapters.base import BodyPoseSource
@@ -29,6 +30,7 @@ from adapters.natnet.packets import (
 from adapters.natnet.transport import multicast_membership
 from adapters.registry import AdapterContext
 from common.rotations import axis_angle_to_matrix, quat_to_matrix
+from daemon.clock import SimulatedClock
 
 VERSIONS = (NatNetVersion(3, 1), NatNetVersion(4, 0), NatNetVersion(4, 1))
 
@@ -51,25 +53,6 @@ THORAX = FakeRigidBody(1, "thorax", _vec3(0.25, 1.5, -0.75), TURN_ABOUT_UP)
 WAND = FakeRigidBody(2, "wand", _vec3(-1.0, 0.5, 2.0), _quat(0.6, 0.0, 0.0, 0.8))
 
 
-class FakeClock:
-    """The daemon clock, moved by hand: receive stamps are exact and staleness is deterministic."""
-
-    def __init__(self, now_s: float = 100.0) -> None:
-        self.now_s = now_s
-
-    def __call__(self) -> float:
-        return self.now_s
-
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.001)
-    return predicate()
-
-
 @pytest.fixture(params=VERSIONS, ids=str)
 def server(request: pytest.FixtureRequest) -> Iterator[FakeMotiveServer]:
     motive = FakeMotiveServer(request.param).start()
@@ -80,21 +63,22 @@ def server(request: pytest.FixtureRequest) -> Iterator[FakeMotiveServer]:
 
 
 @pytest.fixture
-def clock() -> FakeClock:
-    return FakeClock()
+def clock() -> SimulatedClock:
+    """The daemon clock, moved by hand: receive stamps are exact and staleness is deterministic."""
+    return SimulatedClock(100.0)
 
 
 @pytest.fixture
-def make_source(server: FakeMotiveServer, clock: FakeClock) -> Iterator[Callable[..., NatNetBodySource]]:
+def make_source(server: FakeMotiveServer, clock: SimulatedClock) -> Iterator[Callable[..., NatNetBodySource]]:
     sources: list[NatNetBodySource] = []
 
     def make(**overrides: object) -> NatNetBodySource:
         settings: dict[str, object] = {"rigid_body_name": "thorax", "command_port": server.command_port}
         settings.update(overrides)
-        source = create(NatNetConfig.model_validate(settings), AdapterContext(now_s=clock))
+        source = create(NatNetConfig.model_validate(settings), AdapterContext(now_s=clock.now))
         source.open()
         sources.append(source)
-        assert wait_until(lambda: source.model_def is not None), "no SERVERINFO + MODELDEF handshake"
+        wait_until(lambda: source.model_def is not None, "the SERVERINFO + MODELDEF handshake")
         return source
 
     yield make
@@ -106,7 +90,7 @@ def deliver(source: NatNetBodySource, server: FakeMotiveServer, **frame_flags: b
     """Send one frame and wait until the adapter has decoded it."""
     before = source.frames_received
     frame = server.send_frame(**frame_flags)
-    assert wait_until(lambda: source.frames_received > before), "frame not received"
+    wait_until(lambda: source.frames_received > before, "the frame")
     return frame
 
 
@@ -117,13 +101,13 @@ def expected_pose(body: FakeRigidBody) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_pose_arrives_exactly_in_z_up(
-    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: FakeClock
+    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
     source = make_source()
     assert source.server_info is not None and source.server_info.natnet_version == server.natnet_version
-    clock.now_s = 123.25
+    clock.advance_to(123.25)
     frame = deliver(source, server)
-    sample = source.latest(clock.now_s)
+    sample = source.latest(clock.now())
     assert sample is not None
     position, quat = expected_pose(THORAX)
     np.testing.assert_array_equal(sample.position_in_world, position)
@@ -135,7 +119,7 @@ def test_pose_arrives_exactly_in_z_up(
     assert sample.receive_time_s == 123.25
     assert sample.device_time_s == frame.timestamp_s
     assert sample.frame_number == frame.frame_number
-    assert source.health(clock.now_s) is None
+    assert source.health(clock.now()) is None
 
 
 def test_selection_by_id(server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource]) -> None:
@@ -147,47 +131,47 @@ def test_selection_by_id(server: FakeMotiveServer, make_source: Callable[..., Na
 
 
 def test_unknown_name(
-    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: FakeClock
+    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
     source = make_source(rigid_body_name="nobody")
     deliver(source, server)
-    assert source.latest(clock.now_s) is None
-    assert source.health(clock.now_s) == "unknown_body"
+    assert source.latest(clock.now()) is None
+    assert source.health(clock.now()) == "unknown_body"
 
 
 def test_occluded_body_gives_no_sample(
-    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: FakeClock
+    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
     server.update_body(1, tracking_valid=False)
     source = make_source()
     deliver(source, server)
-    assert source.latest(clock.now_s) is None
-    assert source.health(clock.now_s) == "occluded"
+    assert source.latest(clock.now()) is None
+    assert source.health(clock.now()) == "occluded"
 
     server.update_body(1, tracking_valid=True)
     tracked = deliver(source, server)
-    assert source.health(clock.now_s) is None
+    assert source.health(clock.now()) is None
 
     server.update_body(1, tracking_valid=False, position_m=(9.0, 9.0, 9.0))
     deliver(source, server)
-    sample = source.latest(clock.now_s)
+    sample = source.latest(clock.now())
     assert sample is not None and sample.frame_number == tracked.frame_number  # nothing new
-    assert source.health(clock.now_s) == "occluded"
+    assert source.health(clock.now()) == "occluded"
     assert source.samples_received == 1
 
 
 def test_body_missing_from_the_frame(
-    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: FakeClock
+    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
     server.update_body(1, in_frame=False)
     source = make_source()
     deliver(source, server)
-    assert source.latest(clock.now_s) is None
-    assert source.health(clock.now_s) == "missing"
+    assert source.latest(clock.now()) is None
+    assert source.health(clock.now()) == "missing"
 
 
 def test_truncated_and_garbage_packets_are_dropped_and_counted(
-    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: FakeClock
+    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
     source = make_source()
     assert source.last_drop_reason is None
@@ -202,19 +186,19 @@ def test_truncated_and_garbage_packets_are_dropped_and_counted(
     ]
     for datagram in bad:
         server.send_raw(datagram)
-    assert wait_until(lambda: source.packets_dropped == len(bad))
+    wait_until(lambda: source.packets_dropped == len(bad), "the bad packets dropped")
     assert source.counters()["dropped_malformed"] == len(bad)
     assert source.last_drop_reason == "malformed"
-    assert source.latest(clock.now_s) is None
+    assert source.latest(clock.now()) is None
 
     frame = deliver(source, server)  # the reader thread lives on
-    sample = source.latest(clock.now_s)
+    sample = source.latest(clock.now())
     assert sample is not None and sample.frame_number == frame.frame_number
     assert source.frames_received == 1
 
 
 def test_tracked_models_changed_re_resolves_the_name(
-    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: FakeClock
+    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
     source = make_source()
     before = deliver(source, server)
@@ -223,14 +207,15 @@ def test_tracked_models_changed_re_resolves_the_name(
     moved = FakeRigidBody(7, "thorax", _vec3(0.5, 1.0, 0.125))
     server.set_body(moved)
     deliver(source, server, tracked_models_changed=True)
-    sample = source.latest(clock.now_s)
+    sample = source.latest(clock.now())
     assert sample is not None and sample.frame_number == before.frame_number  # nothing from the stale id
     assert server.wait_for_requests(MessageId.REQUEST_MODELDEF, 2)
-    assert wait_until(
-        lambda: source.model_def is not None and "old" in source.model_def.rigid_body_ids_by_name()
+    wait_until(
+        lambda: source.model_def is not None and "old" in source.model_def.rigid_body_ids_by_name(),
+        "the new model definitions",
     )
     deliver(source, server)
-    sample = source.latest(clock.now_s)
+    sample = source.latest(clock.now())
     assert sample is not None
     np.testing.assert_array_equal(sample.position_in_world, expected_pose(moved)[0])
 
@@ -251,14 +236,14 @@ def test_registration_transform(
 
 
 def test_health_follows_the_stream(
-    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: FakeClock
+    server: FakeMotiveServer, make_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
     source = make_source(frame_timeout_s=0.2)
-    assert source.health(clock.now_s) == "no_frames"
+    assert source.health(clock.now()) == "no_frames"
     deliver(source, server)
-    assert source.health(clock.now_s) is None
-    clock.now_s += 0.25
-    assert source.health(clock.now_s) == "no_frames"
+    assert source.health(clock.now()) is None
+    clock.advance(0.25)
+    assert source.health(clock.now()) == "no_frames"
 
 
 def test_streaming_and_prompt_close(
@@ -266,7 +251,7 @@ def test_streaming_and_prompt_close(
 ) -> None:
     source = make_source()
     server.start_streaming(500.0)
-    assert wait_until(lambda: source.samples_received >= 5)
+    wait_until(lambda: source.samples_received >= 5, "5 samples")
     server.stop_streaming()
     started = time.monotonic()
     source.close()
@@ -285,40 +270,40 @@ def test_forced_protocol_version(
     assert source.latest(0.0) is not None
 
 
-def test_no_server(clock: FakeClock) -> None:
+def test_no_server(clock: SimulatedClock) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a port where nobody answers
         probe.bind(("127.0.0.1", 0))
         probe.settimeout(1.0)
         port = probe.getsockname()[1]
-        source = create(NatNetConfig(rigid_body_id=1, command_port=port), AdapterContext(now_s=clock))
-        assert source.health(clock.now_s) == "closed"
+        source = create(NatNetConfig(rigid_body_id=1, command_port=port), AdapterContext(now_s=clock.now))
+        assert source.health(clock.now()) == "closed"
         source.open()
         try:
             assert probe.recv(2048)[:2] == b"\x00\x00"  # it does try: a NAT_CONNECT arrives
-            assert source.health(clock.now_s) == "no_server"
+            assert source.health(clock.now()) == "no_server"
         finally:
             source.close()
 
 
-def test_datagram_checks_without_network(clock: FakeClock) -> None:
-    source = NatNetBodySource(NatNetConfig(rigid_body_id=1, protocol_version="4.1"), clock)
+def test_datagram_checks_without_network(clock: SimulatedClock) -> None:
+    source = NatNetBodySource(NatNetConfig(rigid_body_id=1, protocol_version="4.1"), clock.now)
     # Even a configured id is used only once the session's model definitions define it.
     model_def = encode_model_def(ModelDef((RigidBodyDescription("thorax", 1),)), NatNetVersion(4, 1))
-    source.handle_datagram(encode_packet(MessageId.MODELDEF, model_def), "127.0.0.1", clock.now_s)
+    source.handle_datagram(encode_packet(MessageId.MODELDEF, model_def), "127.0.0.1", clock.now())
     frame = FrameOfData(1, rigid_bodies=(RigidBodyData(1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 2.0)),))
     packet = encode_packet(MessageId.FRAMEOFDATA, encode_frame_of_data(frame, NatNetVersion(4, 1)))
-    source.handle_datagram(packet, "10.1.2.3", clock.now_s)  # not the server
-    source.handle_datagram(packet[:2] + b"\xff\xff" + bytes(70_000), "127.0.0.1", clock.now_s)  # > 64 KiB
-    source.handle_datagram(packet, "127.0.0.1", clock.now_s)  # not a unit quaternion
+    source.handle_datagram(packet, "10.1.2.3", clock.now())  # not the server
+    source.handle_datagram(packet[:2] + b"\xff\xff" + bytes(70_000), "127.0.0.1", clock.now())  # > 64 KiB
+    source.handle_datagram(packet, "127.0.0.1", clock.now())  # not a unit quaternion
     counters = source.counters()
     assert counters["dropped_foreign_sender"] == 1
     assert counters["dropped_malformed"] == 1
     assert counters["dropped_invalid_pose"] == 1
-    assert source.packets_dropped == 3 and source.latest(clock.now_s) is None
+    assert source.packets_dropped == 3 and source.latest(clock.now()) is None
 
 
-def test_adapter_satisfies_the_seam(clock: FakeClock) -> None:
-    source = create(NatNetConfig(rigid_body_name="thorax"), AdapterContext(now_s=clock))
+def test_adapter_satisfies_the_seam(clock: SimulatedClock) -> None:
+    source = create(NatNetConfig(rigid_body_name="thorax"), AdapterContext(now_s=clock.now))
     assert isinstance(source, BodyPoseSource)
 
 

@@ -23,10 +23,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-from failure_helpers import natnet_body_config
-from helpers_zenoh import hermetic_config, loopback_endpoint, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from kit.failure_helpers import natnet_body_config
+from kit.realtime import wait_until
+from kit.zenoh_loopback import hermetic_config, loopback_endpoint
 
 from adapters.natnet.client import NatNetBodySource
 from adapters.natnet.config import NatNetConfig
@@ -41,6 +42,8 @@ from daemon.config.models import Config
 from daemon.runtime import Daemon
 from protocol.keys import Keys
 from protocol.state import StateMessage, decode_state
+
+pytestmark = pytest.mark.slow  # a trial over UDP
 
 zenoh = pytest.importorskip("zenoh")
 

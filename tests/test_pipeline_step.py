@@ -21,8 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose
-from safety_helpers import (
+from kit.safety_helpers import (
     RecordingRobot,
     ScriptedInputs,
     SettableBodySource,
@@ -33,6 +32,7 @@ from safety_helpers import (
     mode_config,
     scripted_pipeline,
 )
+from numpy.testing import assert_allclose
 
 from adapters.base import JoystickSample, PoseSample
 from adapters.joystick_mapping import JoystickMappingConfig

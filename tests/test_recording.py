@@ -31,6 +31,7 @@ from mcap.writer import Writer
 from pydantic import ValidationError
 from test_protocol_state import state_document
 
+from daemon.clock import SimulatedClock
 from daemon.config.record import RecordConfig
 from daemon.record import STATE_TOPIC, Recorder, RecordingOpenError, describe, read_recording
 from protocol.state import StateMessage
@@ -48,21 +49,13 @@ def make_state(seq: int, t: float | None = None) -> StateMessage:
     return StateMessage.model_validate(document)
 
 
-class FakeClock:
-    def __init__(self) -> None:
-        self.now_s = 0.0
-
-    def __call__(self) -> float:
-        return self.now_s
-
-
 def record(path: Path, count: int, flush_interval_s: float, events: bool = True) -> list[StateMessage]:
     """A closed recording of ``count`` ticks at 200 Hz on a fake clock; returns the states written."""
-    clock = FakeClock()
+    clock = SimulatedClock()
     states = [make_state(seq) for seq in range(count)]
-    with Recorder(str(path), flush_interval_s, clock) as recorder:
+    with Recorder(str(path), flush_interval_s, clock.now) as recorder:
         for state in states:
-            clock.now_s = state.t
+            clock.advance_to(state.t)
             recorder.write_state(state, state.t)
             if events and state.seq % 5 == 2:
                 recorder.write_event("status", f"tick {state.seq}", state.t)
@@ -232,20 +225,20 @@ def test_a_crash_loses_at_most_the_last_flush_interval(tmp_path: Path) -> None:
     """The file as the OS holds it after every write, never closed: a kill -9 at that moment."""
     path = tmp_path / "crash.mcap"
     interval_s = 0.1
-    clock = FakeClock()
-    recorder = Recorder(str(path), interval_s, clock)
+    clock = SimulatedClock()
+    recorder = Recorder(str(path), interval_s, clock.now)
     states = [make_state(seq) for seq in range(200)]
     missed_newest = 0
     for state in states:
-        clock.now_s = state.t
+        clock.advance_to(state.t)
         recorder.write_state(state, state.t)
         if state.seq % 7:
             continue
         read = read_bytes(tmp_path, path.read_bytes(), "copy.mcap")
         assert not read.complete
         assert list(read.states) == states[: len(read.states)]
-        old_enough = [s for s in states[: state.seq + 1] if s.t <= clock.now_s - interval_s]
-        assert len(read.states) >= len(old_enough), f"at t={clock.now_s}"
+        old_enough = [s for s in states[: state.seq + 1] if s.t <= clock.now() - interval_s]
+        assert len(read.states) >= len(old_enough), f"at t={clock.now()}"
         missed_newest += len(read.states) <= state.seq
     assert missed_newest > 0, "the recorder buffers between flushes (else this test shows nothing)"
     assert recorder.flushes <= 200 * TICK_S / interval_s + 1
@@ -302,13 +295,13 @@ def test_kill_9_keeps_everything_older_than_one_interval(tmp_path: Path) -> None
 def test_an_unwritable_path_is_a_clear_open_error(tmp_path: Path) -> None:
     missing = tmp_path / "no" / "such" / "folder" / "run.mcap"
     with pytest.raises(RecordingOpenError, match=r"cannot record to .*run\.mcap") as error:
-        Recorder(str(missing), 0.5, FakeClock())
+        Recorder(str(missing), 0.5, SimulatedClock().now)
     assert isinstance(error.value, OSError) and error.value.errno == errno.ENOENT
     with pytest.raises(RecordingOpenError, match=str(tmp_path)):
-        Recorder(str(tmp_path), 0.5, FakeClock())  # a folder
+        Recorder(str(tmp_path), 0.5, SimulatedClock().now)  # a folder
     if os.path.exists("/dev/full"):  # opens, but the header cannot be written: still an open error
         with pytest.raises(RecordingOpenError, match="/dev/full") as full:
-            Recorder("/dev/full", 0.5, FakeClock())
+            Recorder("/dev/full", 0.5, SimulatedClock().now)
         assert full.value.errno == errno.ENOSPC
 
 
@@ -334,12 +327,12 @@ def test_a_write_error_after_open_is_counted_and_never_raises(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     disk = FillingDisk(capacity=6000)
-    clock = FakeClock()
-    recorder = Recorder("full.mcap", 0.02, clock, opener=lambda _: disk)
+    clock = SimulatedClock()
+    recorder = Recorder("full.mcap", 0.02, clock.now, opener=lambda _: disk)
     states = [make_state(seq) for seq in range(200)]
     with caplog.at_level(logging.ERROR, logger="bodylink.record"):
         for state in states:
-            clock.now_s = state.t
+            clock.advance_to(state.t)
             recorder.write_state(state, state.t)
             recorder.write_event("status", "armed", state.t)
         recorder.close()
@@ -356,7 +349,7 @@ def test_a_write_error_after_open_is_counted_and_never_raises(
 
 def test_a_stop_event_can_reach_the_disk_at_once(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
-    recorder = Recorder(str(path), 10.0, FakeClock())
+    recorder = Recorder(str(path), 10.0, SimulatedClock().now)
     recorder.write_state(make_state(0), 0.0)
     recorder.write_event("stop", "body_stale", 0.0, flush_now=True)
     read = read_bytes(tmp_path, path.read_bytes(), "copy.mcap")  # as a crash right now would leave it
@@ -366,7 +359,7 @@ def test_a_stop_event_can_reach_the_disk_at_once(tmp_path: Path) -> None:
 
 def test_an_unencodable_state_is_dropped_and_recording_goes_on(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
-    with Recorder(str(path), 0.5, FakeClock()) as recorder:
+    with Recorder(str(path), 0.5, SimulatedClock().now) as recorder:
         recorder.write_state(make_state(0), 0.0)
         recorder.write_state(make_state(1).model_copy(update={"t": object()}), 0.005)
         recorder.write_state(make_state(1).model_copy(update={"seq": None}), 0.005)
@@ -379,7 +372,7 @@ def test_an_unencodable_state_is_dropped_and_recording_goes_on(tmp_path: Path) -
 def test_an_intact_state_that_does_not_validate_is_skipped_not_fatal(tmp_path: Path) -> None:
     """An infinite condition number (at a singularity) is encoded as null, which the schema refuses."""
     path = tmp_path / "run.mcap"
-    with Recorder(str(path), 0.5, FakeClock()) as recorder:
+    with Recorder(str(path), 0.5, SimulatedClock().now) as recorder:
         recorder.write_state(make_state(0), 0.0)
         recorder.write_state(make_state(1).model_copy(update={"condition_number": math.inf}), 0.005)
         recorder.write_state(make_state(2), 0.01)
@@ -434,7 +427,7 @@ def test_a_channel_naming_an_unknown_schema_is_a_bad_record(tmp_path: Path, chun
 
 def test_times_a_mcap_log_time_cannot_hold_are_clamped(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
-    with Recorder(str(path), 0.5, FakeClock()) as recorder:
+    with Recorder(str(path), 0.5, SimulatedClock().now) as recorder:
         for seq, time_s in enumerate((-1.0, math.nan, math.inf, 2.0)):
             recorder.write_event("status", str(seq), time_s)
     read = read_recording(path)

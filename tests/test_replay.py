@@ -35,6 +35,8 @@ from daemon.record.channels import CHANNELS, RUN_TOPIC, encode, number, to_float
 from daemon.replay import read_tape, replay
 from daemon.runtime import Daemon
 
+pytestmark = pytest.mark.slow  # recorded runs replayed, and a bodylink process
+
 BODYLINK = Path(sys.executable).parent / "bodylink"
 RUN_S = 3.0  # long enough to arm (0.3 s), move, and stop at the end
 

@@ -16,6 +16,8 @@ import pytest
 from daemon.record.run_info import machine
 from daemon.replay import read_tape, replay
 
+pytestmark = pytest.mark.slow  # the reference recordings replayed
+
 RECORDINGS = sorted((Path(__file__).parent / "recordings").glob("*.mcap"))
 
 

@@ -51,7 +51,7 @@ from hypothesis import HealthCheck, event, settings
 from hypothesis import strategies as st
 from hypothesis.control import currently_in_test_context
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
-from safety_helpers import SettableBodySource, SettableJoystickSource
+from kit.safety_helpers import SettableBodySource, SettableJoystickSource
 
 from adapters.base import JointFeedback, JoystickSample, PoseSample
 from adapters.loopback.fake_robot import FakeRobot

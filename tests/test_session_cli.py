@@ -25,7 +25,8 @@ from typing import Any
 
 import pytest
 import yaml
-from helpers_zenoh import free_port, hermetic_config, wait_until
+from kit.realtime import free_port, wait_until
+from kit.zenoh_loopback import hermetic_config
 from mcap.reader import make_reader
 
 from apps.cli import main
@@ -36,6 +37,8 @@ from daemon.config.session import PAPER_SCHEDULE, SessionConfig
 from daemon.record import read_recording
 from daemon.session.manifest import MANIFEST_NAME, new_manifest, read_manifest, write_manifest
 from protocol.session import SessionMessage, decode_session
+
+pytestmark = pytest.mark.slow  # bodylink processes over Zenoh
 
 REPO = Path(__file__).resolve().parent.parent
 BODYLINK = Path(sys.executable).parent / "bodylink"  # the installed console script, as a lab runs it

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
-from safety_helpers import SettableBodySource, SettableJoystickSource
+from kit.safety_helpers import SettableBodySource, SettableJoystickSource
 
 from adapters.base import JoystickSample
 from adapters.loopback.fake_robot import FakeRobot

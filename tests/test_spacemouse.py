@@ -1,6 +1,6 @@
 """The SpaceMouse adapter, end to end through pyspacemouse's own report parser.
 
-Only the lowest HID layer is a stand-in (tests/spacemouse_fakes.py: what easyhid would return),
+Only the lowest HID layer is a stand-in (tests/kit/spacemouse_fakes.py: what easyhid would return),
 so real SpaceMouse Compact report bytes go through pyspacemouse's ``SpaceMouseDevice`` and the
 adapter's drain and health logic. Health timing runs on a simulated clock; the thread tests wait
 for the reader with a short bounded poll. No libhidapi is needed.
@@ -11,8 +11,7 @@ from __future__ import annotations
 import ctypes.util
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +24,8 @@ from pydantic import ValidationError
 pytest.importorskip("pyspacemouse", reason="the spacemouse extra is not installed (pip install pyspacemouse)")
 
 import pyspacemouse
-from spacemouse_fakes import (
+from kit.realtime import wait_until
+from kit.spacemouse_fakes import (
     StandInHidBus,
     StandInHidDevice,
     button_report,
@@ -44,15 +44,6 @@ from adapters.spacemouse.discovery import physical_devices, usb_port_of
 from daemon.clock import SimulatedClock
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float = 2.0) -> None:
-    """Wait for the reader thread, bounded (the only wall-clock waiting in these tests)."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError("the reader did not get there in time")
-        time.sleep(0.001)
 
 
 class Rig:
@@ -263,7 +254,7 @@ def test_thread_reads_reports_end_to_end(threaded: Rig) -> None:
     threaded.device.send(
         translation_report(175, 0, 0), rotation_report(10, 10, 10), button_report(right=True)
     )
-    wait_until(lambda: threaded.source.reports_processed >= 3)
+    wait_until(lambda: threaded.source.reports_processed >= 3, "the reader thread", poll_s=0.001)
     sample = threaded.source.latest(threaded.now())
     assert sample is not None
     assert_allclose(sample.deflection, [0.5, 0.0, 0.0])
@@ -275,8 +266,8 @@ def test_thread_reads_reports_end_to_end(threaded: Rig) -> None:
 def test_thread_keeps_up_with_bursts(threaded: Rig) -> None:
     for burst in range(20):  # 1000 reports in bursts the kernel's queue holds
         threaded.device.send(*[translation_report(0, (50 * burst + i) % 350, 0) for i in range(50)])
-        wait_until(lambda: threaded.device.pending == 0)
-    wait_until(lambda: threaded.source.reports_processed >= 1000)
+        wait_until(lambda: threaded.device.pending == 0, "the reader thread", poll_s=0.001)
+    wait_until(lambda: threaded.source.reports_processed >= 1000, "the reader thread", poll_s=0.001)
     assert threaded.device.kernel_dropped == 0 and threaded.source.overruns == 0
     sample = threaded.source.latest(threaded.now())
     assert sample is not None
@@ -285,15 +276,15 @@ def test_thread_keeps_up_with_bursts(threaded: Rig) -> None:
 
 def test_thread_unplug_mid_motion_then_stuck_is_not_reported(threaded: Rig) -> None:
     threaded.device.send(translation_report(0, 0, -350))
-    wait_until(lambda: threaded.source.reports_processed >= 1)
+    wait_until(lambda: threaded.source.reports_processed >= 1, "the reader thread", poll_s=0.001)
     threaded.bus.unplug(threaded.device)
-    wait_until(lambda: threaded.source.health(threaded.now()) == "unplugged")
+    wait_until(lambda: threaded.source.health(threaded.now()) == "unplugged", "the unplug", poll_s=0.001)
     assert threaded.source.latest(threaded.now()) is None
     threaded.clock.advance(0.5)  # long past stuck_timeout_s: still unplugged, not stuck
     assert threaded.source.health(threaded.now()) == "unplugged"
     threaded.bus.plug(StandInHidDevice(path="hidraw-standin-1"))
     threaded.clock.advance(0.5)
-    wait_until(lambda: threaded.source.health(threaded.now()) is None)
+    wait_until(lambda: threaded.source.health(threaded.now()) is None, "the reader thread", poll_s=0.001)
     assert threaded.source.latest(threaded.now()) is None
 
 

@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers_zenoh import hermetic_config, loopback_endpoint, wait_for_count, wait_until
+from kit.realtime import wait_for_count, wait_until
+from kit.zenoh_loopback import hermetic_config, loopback_endpoint
 
 from adapters.loopback.fake_robot import FakeRobot
 from daemon.clock import SimulatedClock
@@ -35,6 +36,8 @@ from daemon.config.models import Config
 from daemon.runtime import Daemon
 from daemon.task.targets import trial_targets
 from protocol.state import StateMessage, decode_state
+
+pytestmark = pytest.mark.slow  # Zenoh sessions
 
 zenoh = pytest.importorskip("zenoh")
 

@@ -20,9 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers_zenoh import loopback_endpoint, wait_until
 from hypothesis import given
 from hypothesis import strategies as st
+from kit.realtime import wait_until
+from kit.zenoh_loopback import loopback_endpoint
 from pydantic import ValidationError
 
 from daemon.config.models import ZenohConfig
@@ -39,6 +40,8 @@ from daemon.report.zenoh_security import (
 )
 from daemon.report.zenoh_session import zenoh_config
 from protocol.keys import COMMANDS, Keys
+
+pytestmark = pytest.mark.slow  # Zenoh sessions and routers
 
 zenoh = pytest.importorskip("zenoh")
 

@@ -11,9 +11,8 @@
   rest gate), and the seam counts the pipeline's ``require_joystick_rest`` / ``forget_body`` calls.
 - :func:`body_verdict` / :func:`joystick_verdict` / :func:`input_frame`: a hand-made
   :class:`InputFrame` for a test that wants to state the guards' verdicts directly.
-- :class:`RecordingRobot`: stands between the pipeline and a robot adapter and keeps what crossed
-  the seam (commands with their times, feedback, stops, and where in the command stream each stop
-  came).
+- :class:`kit.robot_tap.RobotTap` (also as ``RecordingRobot``): stands between the pipeline and a
+  robot adapter and keeps what crossed the seam (commands with their times, feedback, stops).
 - :func:`scripted_pipeline`, :func:`arm`: a pipeline on the fake robot, and arming it.
 - :func:`assert_commands_within_caps`, :func:`assert_still_until_armed`: the output guarantees.
 """
@@ -21,13 +20,13 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
-from adapters.base import JointFeedback, JoystickSample, PoseSample, RobotAdapter
+from adapters.base import JoystickSample, PoseSample
 from adapters.joystick_mapping import axes_matrix
 from adapters.loopback.fake_robot import FakeRobot
 from common.arrays import FloatArray
@@ -47,6 +46,8 @@ from daemon.sense.input_guard import (
     JoystickState,
 )
 from protocol.state import StateMessage
+
+from .robot_tap import RobotTap
 
 BodyScript = Callable[[float], RigidPose | None]
 VelocityScript = Callable[[float], FloatArray]
@@ -320,59 +321,22 @@ def input_frame(
     )
 
 
-# The robot seam ------------------------------------------------------------------------------------
-@dataclass
-class RecordingRobot:
-    """Stands between the pipeline and a robot adapter and keeps what crossed the seam.
-
-    Attributes:
-        robot: the adapter behind it.
-        sent: (daemon time [s], joint velocities [rad/s]) of every command, in order.
-        feedback: every feedback reading handed to the pipeline.
-        stops_after_command: for every ``stop()``, how many commands had been sent before it.
-    """
-
-    robot: RobotAdapter
-    sent: list[tuple[float, FloatArray]] = field(default_factory=list)
-    feedback: list[JointFeedback] = field(default_factory=list)
-    stops_after_command: list[int] = field(default_factory=list)
-
-    def open(self) -> None:
-        self.robot.open()
-
-    def close(self) -> None:
-        self.robot.close()
-
-    def stop(self) -> None:
-        self.stops_after_command.append(len(self.sent))
-        self.robot.stop()
-
-    def read_feedback(self, now_s: float) -> JointFeedback:
-        feedback = self.robot.read_feedback(now_s)
-        self.feedback.append(feedback)
-        return feedback
-
-    def send_joint_velocities(self, velocities_rad_s: FloatArray, now_s: float) -> None:
-        self.sent.append((now_s, np.array(velocities_rad_s, dtype=np.float64)))
-        self.robot.send_joint_velocities(velocities_rad_s, now_s)
-
-    @property
-    def commands(self) -> list[FloatArray]:
-        return [command for _, command in self.sent]
+# The robot seam: the kit's one tap (named RecordingRobot where test_pipeline_step.py imports it).
+RecordingRobot = RobotTap
 
 
 def scripted_pipeline(
     config: Config, inputs: InputReader, lag_s: float = 0.0, latency_s: float = 0.0
-) -> tuple[ControlPipeline, RecordingRobot]:
+) -> tuple[ControlPipeline, RobotTap]:
     """A pipeline on ``inputs`` without a trial, driving a recorded fake robot.
 
     Args:
         config: the configuration (see :func:`mode_config`).
-        inputs: the input seam (a :class:`ScriptedInputs`, a LiveInputs, a replay).
+        inputs: the input seam (a :class:`ScriptedInputs` or a LiveInputs).
         lag_s / latency_s: the fake robot's velocity lag and command latency [s].
     """
     model = RobotModel(config.robot.model)
-    recorder = RecordingRobot(FakeRobot(robot_description(config, model), lag_s=lag_s, latency_s=latency_s))
+    recorder = RobotTap(FakeRobot(robot_description(config, model), lag_s=lag_s, latency_s=latency_s))
     return ControlPipeline(config, model, inputs, recorder), recorder
 
 
@@ -394,7 +358,7 @@ def mode_config(mode: ControlMode, **sections: Any) -> Config:
 
 # Output guarantees ---------------------------------------------------------------------------------
 def assert_commands_within_caps(
-    recorder: RecordingRobot, model: RobotModel, config: Config, slack: float = 1e-9
+    recorder: RobotTap, model: RobotModel, config: Config, slack: float = 1e-9
 ) -> float:
     """Every command sent was finite and under the joint, Cartesian and angular caps at the Jacobian
     of the feedback read in the same tick. Returns the peak linear effector speed [m/s]."""

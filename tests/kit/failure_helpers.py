@@ -1,12 +1,11 @@
-"""Shared fakes for the failure-mode tests (tests/test_failure_modes_inputs.py).
+"""Shared fakes for the failure-mode tests (tests/test_failure_modes_*.py).
 
-- :class:`TappedRobot`: stands between the pipeline and the robot adapter and keeps everything that
-  crossed the seam, in order (every command sent, every ``stop()``), so a test can say "finite, then
-  a ramp, then exactly zero, then stop()".
 - :class:`ScriptedBody` / :class:`ScriptedJoystick`: wrap a real source (the simulated operator's)
   and let a test corrupt, freeze or replace what the loop reads from it at a chosen moment.
 - :class:`LoopRun`: a loopback daemon on a :class:`SimulatedClock`, run as the real loop
-  (``Daemon.run`` with an ``on_tick`` callback) with actions scheduled at chosen daemon times.
+  (``Daemon.run`` with an ``on_tick`` callback) with actions scheduled at chosen daemon times; its
+  robot is a :class:`kit.robot_tap.RobotTap` and its sources may be wrapped, all by injection
+  (``Daemon(create_adapter=...)``), never by replacing what the pipeline was built with.
 - :class:`MotiveRig`, :class:`HeadsetRig`, :class:`BridgeRig`: the body source is a real adapter
   (NatNet over UDP, the HoloLens subscriber over Zenoh, the bridged input over Zenoh) fed by its
   real-protocol fake in lockstep with the loop: after every tick the fake sends one frame of a
@@ -19,14 +18,15 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from helpers_zenoh import wait_until
 
-from adapters.base import JointFeedback, JoystickSample, PoseSample, RobotAdapter
+from adapters import registry
+from adapters.base import JoystickSample, PoseSample
 from adapters.natnet.fake_motive import FakeMotiveServer, FakeRigidBody
 from adapters.natnet.frames import Registration
 from apps.motive_feed import world_pose_to_motive
@@ -36,6 +36,9 @@ from daemon.commands.queue import CommandRequest
 from daemon.config.models import Config
 from daemon.runtime import Daemon
 from protocol.state import StateMessage
+
+from .realtime import wait_until
+from .robot_tap import CreateAdapter, RobotTap, tapping
 
 
 def deep_merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
@@ -57,79 +60,6 @@ def loopback_config(mode: str, **overrides: Any) -> Config:
         "simulated_operator": {"arm_after_s": None},
     }
     return Config.model_validate(deep_merge(base, overrides))
-
-
-# -- the robot seam ---------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class RobotEvent:
-    """One call across the robot seam: ``send`` (with its command) or ``stop``.
-
-    Attributes:
-        kind: ``send`` or ``stop``.
-        t_s: daemon time of the call [s] (of the command's tick for ``send``).
-        command_rad_s: the joint velocities sent [rad/s] (None for ``stop``).
-    """
-
-    kind: str
-    t_s: float
-    command_rad_s: FloatArray | None = None
-
-
-class TappedRobot:
-    """A robot adapter that forwards every call to ``inner`` and records it.
-
-    Install it with :meth:`install`: both the pipeline's robot (commands, feedback) and the
-    daemon's (its bounded ``stop()``) become the tap, so the order of sends and stops is the real one.
-    """
-
-    def __init__(self, inner: RobotAdapter, now_s: Callable[[], float]) -> None:
-        self.inner = inner
-        self._now_s = now_s
-        self.events: list[RobotEvent] = []
-
-    @classmethod
-    def install(cls, daemon: Daemon) -> TappedRobot:
-        tap = cls(daemon.robot, daemon.clock.now)
-        daemon.pipeline.robot = tap
-        daemon.robot = tap
-        return tap
-
-    def open(self) -> None:
-        self.inner.open()
-
-    def close(self) -> None:
-        self.inner.close()
-
-    def read_feedback(self, now_s: float) -> JointFeedback:
-        return self.inner.read_feedback(now_s)
-
-    def send_joint_velocities(self, velocities_rad_s: FloatArray, now_s: float) -> None:
-        self.events.append(RobotEvent("send", now_s, np.array(velocities_rad_s, dtype=np.float64)))
-        self.inner.send_joint_velocities(velocities_rad_s, now_s)
-
-    def stop(self) -> None:
-        self.events.append(RobotEvent("stop", self._now_s()))
-        self.inner.stop()
-
-    # -- reading what crossed ---------------------------------------------------------------------
-
-    def sends(self, from_s: float = -np.inf, until_s: float = np.inf) -> list[RobotEvent]:
-        return [e for e in self.events if e.kind == "send" and from_s <= e.t_s <= until_s]
-
-    def commands(self, from_s: float = -np.inf, until_s: float = np.inf) -> np.ndarray:
-        """The commands sent in [from_s, until_s], one row per tick [rad/s]."""
-        rows = [e.command_rad_s for e in self.sends(from_s, until_s) if e.command_rad_s is not None]
-        return np.array(rows).reshape(len(rows), -1)
-
-    def stop_times(self) -> list[float]:
-        return [e.t_s for e in self.events if e.kind == "stop"]
-
-    def all_finite(self) -> bool:
-        return bool(
-            all(np.all(np.isfinite(e.command_rad_s)) for e in self.sends() if e.command_rad_s is not None)
-        )
 
 
 # -- scripted input sources -------------------------------------------------------------------------
@@ -157,10 +87,10 @@ class _ScriptedSource:
         self._last: Any = None
 
     def open(self) -> None:
-        return None
+        self.inner.open()
 
     def close(self) -> None:
-        return None
+        self.inner.close()
 
     def _adjust(self, sample: Any) -> Any:
         """The subclass's own change to a new sample before ``edit`` (none here)."""
@@ -204,6 +134,24 @@ class ScriptedJoystick(_ScriptedSource):
         return replace(sample, deflection=np.array(self.override, dtype=np.float64))
 
 
+def wrapping(
+    body: Callable[[Any], Any] | None = None,
+    joystick: Callable[[Any], Any] | None = None,
+    create_adapter: CreateAdapter = registry.create,
+) -> CreateAdapter:
+    """A ``create_adapter`` for :class:`Daemon` that wraps the source built for a slot (by
+    ``create_adapter``) in ``body(source)`` / ``joystick(source)``: the daemon opens, reads and
+    closes the wrapper, which forwards to the source."""
+    wraps = {"body": body, "joystick": joystick}
+
+    def create(slot: str, slot_config: Any, context: registry.AdapterContext) -> Any:
+        adapter = create_adapter(slot, slot_config, context)
+        wrap = wraps.get(slot)
+        return adapter if wrap is None else wrap(adapter)
+
+    return create
+
+
 # -- running the real loop ------------------------------------------------------------------------
 
 
@@ -213,7 +161,7 @@ class LoopRun:
 
     Attributes:
         daemon: the daemon (entered; :meth:`close` closes it).
-        tap: the robot tap (installed on the daemon).
+        tap: the robot tap (the daemon's robot slot, built by injection).
         states: every state message of the run, in order.
         actions: ``(t_s, action)`` pairs not yet done; each runs once, from the first tick at or
             after ``t_s`` (in ``on_tick``, i.e. after that tick's step).
@@ -222,16 +170,40 @@ class LoopRun:
     """
 
     daemon: Daemon
-    tap: TappedRobot
+    tap: RobotTap
     states: list[StateMessage] = field(default_factory=list)
     actions: list[tuple[float, Callable[[], object]]] = field(default_factory=list)
     every_tick: list[Callable[[float], object]] = field(default_factory=list)
     requests: list[tuple[float, CommandRequest]] = field(default_factory=list)
 
     @classmethod
-    def start(cls, config: Config, start_s: float = 0.0) -> LoopRun:
-        daemon = Daemon(config, SimulatedClock(start_s))
-        run = cls(daemon, TappedRobot.install(daemon))
+    def start(
+        cls,
+        config: Config,
+        start_s: float = 0.0,
+        *,
+        body: Callable[[Any], Any] | None = None,
+        joystick: Callable[[Any], Any] | None = None,
+        create_adapter: CreateAdapter = registry.create,
+    ) -> LoopRun:
+        """Build the daemon on a :class:`SimulatedClock` at ``start_s`` [s].
+
+        Args:
+            config: the daemon's configuration.
+            start_s: the clock's start [s].
+            body / joystick: wraps the source built for that slot (``ScriptedBody``, say): the
+                pipeline reads the wrapper (see :attr:`body`, :attr:`joystick`).
+            create_adapter: builds each slot before the wrapping (``registry.create``).
+        """
+        taps: list[RobotTap] = []
+        create = wrapping(body=body, joystick=joystick, create_adapter=create_adapter)
+        daemon = Daemon(config, SimulatedClock(start_s), create_adapter=tapping(taps, create))
+        tap = taps[0]
+        # A start never resumes a motion: the daemon stops the arm once while it is built. Checked
+        # here, then left out of the run's record, which starts with the loop.
+        assert tap.stop_times() == [start_s] and not tap.commands, tap.events
+        tap.forget()
+        run = cls(daemon, tap)
         daemon.pipeline.displays.append(run.states.append)
         return run
 
@@ -247,6 +219,16 @@ class LoopRun:
     @property
     def pipeline(self) -> Any:
         return self.daemon.pipeline
+
+    @property
+    def body(self) -> Any:
+        """The body source the pipeline reads (the wrapper given to :meth:`start`, if any)."""
+        return self.daemon.pipeline.inputs.body
+
+    @property
+    def joystick(self) -> Any:
+        """The joystick source the pipeline reads (the wrapper given to :meth:`start`, if any)."""
+        return self.daemon.pipeline.inputs.joystick
 
     @property
     def dt_s(self) -> float:
@@ -315,11 +297,9 @@ def speed(state: StateMessage) -> float:
 # -- real adapters fed in lockstep ----------------------------------------------------------------
 
 WAIT_TIMEOUT_S = 3.0
-
-
-def wait_for(condition: Callable[[], bool], what: str, timeout_s: float = WAIT_TIMEOUT_S) -> None:
-    """:func:`helpers_zenoh.wait_until`, polling every 0.2 ms: the loop waits on it every tick."""
-    wait_until(condition, what, timeout_s, poll_s=0.0002)
+LOCKSTEP_POLL_S = 0.0002  # the loop waits for every frame: a coarse poll would pace the run
+# :func:`kit.realtime.wait_until` as the rigs wait: every tick, briefly, polling finely.
+wait_in_lockstep = functools.partial(wait_until, timeout_s=WAIT_TIMEOUT_S, poll_s=LOCKSTEP_POLL_S)
 
 
 @dataclass
@@ -384,7 +364,7 @@ class MotiveRig:
         self.garbage: list[bytes] = []
         self.before_frame: list[bytes] = []
         self.frames_sent: list[tuple[float, int]] = []  # (daemon time, frame number) of valid frames
-        wait_for(
+        wait_in_lockstep(
             lambda: (
                 self.source.model_def is not None
                 and "thorax" in self.source.model_def.rigid_body_ids_by_name()
@@ -429,19 +409,21 @@ class MotiveRig:
             )
             number = self.server.send_frame().frame_number
             if self.position_override is not None:
-                wait_for(lambda: source.health(now_s) == "invalid_pose", "the NaN frame")
+                wait_in_lockstep(lambda: source.health(now_s) == "invalid_pose", "the NaN frame")
             elif not self.in_frame:
-                wait_for(lambda: source.health(now_s) == "missing", "the frame without the body")
+                wait_in_lockstep(lambda: source.health(now_s) == "missing", "the frame without the body")
             elif not self.tracking_valid:
-                wait_for(lambda: source.health(now_s) == "occluded", "the occluded frame")
+                wait_in_lockstep(lambda: source.health(now_s) == "occluded", "the occluded frame")
             else:
-                wait_for(lambda: _frame_number(source.latest(now_s)) == number, f"frame {number}")
+                wait_in_lockstep(lambda: _frame_number(source.latest(now_s)) == number, f"frame {number}")
                 self.frames_sent.append((now_s, number))
         for datagram in self.garbage:
             self.server.send_raw(datagram)
         self.garbage = []
         if extra:
-            wait_for(lambda: source.packets_dropped >= dropped_before + len(extra), "the bad datagrams")
+            wait_in_lockstep(
+                lambda: source.packets_dropped >= dropped_before + len(extra), "the bad datagrams"
+            )
 
 
 def _frame_number(sample: PoseSample | None) -> int | None:
@@ -466,7 +448,7 @@ class HeadsetRig:
         self.streaming = True
         self.relocalization_count = 0
         self.garbage: list[bytes] = []
-        wait_for(lambda: self.source.health(0.0) != "no_headset", "the headset's liveliness token")
+        wait_in_lockstep(lambda: self.source.health(0.0) != "no_headset", "the headset's liveliness token")
         run.every_tick.append(self.feed)
 
     @classmethod
@@ -487,12 +469,12 @@ class HeadsetRig:
                 (0.0, 0.0, 0.0, 1.0),
                 relocalization_count=self.relocalization_count,
             )
-            wait_for(lambda: source.received > received, "the head pose")
+            wait_in_lockstep(lambda: source.received > received, "the head pose")
         for payload in self.garbage:
             self.headset.publish_raw(payload)
         if self.garbage:
             count = len(self.garbage)
-            wait_for(lambda: source.dropped >= dropped + count, "the bad payloads")
+            wait_in_lockstep(lambda: source.dropped >= dropped + count, "the bad payloads")
         self.garbage = []
 
 
@@ -549,7 +531,7 @@ class BridgeRig:
         # Publish only once the daemon's subscriber is known to this session (else the first
         # messages would go nowhere, and a test could not say how many arrived).
         publisher = self._publisher
-        wait_for(lambda: bool(publisher.matching_status.matching), "the bridge's route to the daemon")
+        wait_in_lockstep(lambda: bool(publisher.matching_status.matching), "the bridge's route to the daemon")
 
     def lose_peer(self) -> None:
         """The bridge's session goes away (process killed, cable pulled)."""
@@ -583,7 +565,7 @@ class BridgeRig:
         for payload in payloads:
             self._publisher.put(payload)
         invalid = len(payloads) - valid
-        wait_for(
+        wait_in_lockstep(
             lambda: source.received >= received + valid and source.dropped >= dropped + invalid,
             f"{len(payloads)} bridge messages",
         )
