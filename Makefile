@@ -1,6 +1,7 @@
 # bodylink: two commands do all the set-up.
 #   make run   create .venv if needed, install, start the daemon on the loopback backend (real time)
 #   make test  the same set-up, then lint (ruff, import contracts), type-check and the whole test suite
+#   make test-fast  the tests not marked slow (no real clock, processes, Zenoh; no lint): about 30 s
 #
 # System packages: none for the loopback backend. The test suite uses systemd-analyze (Debian: systemd)
 # to verify scripts/bodylink.service and skips that one test, saying so, where it is absent; .ci/run
@@ -14,7 +15,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint bench clean
+.PHONY: run test test-fast lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +35,9 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	$(BIN)/python -m pytest
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow" -q
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench_loop.py --json
