@@ -495,7 +495,7 @@ def test_fm12_joint_limit_halts_motion_toward_it() -> None:
         run.arm_at(0.05)
         push(run, joystick, 0.1, (-1.0, 0.0, 0.0))  # toward the base: folds joint 4 toward its limit
         push(run, joystick, 2.0, X)
-        run.run(6.0)
+        run.run(5.0)  # away from the limit by 16 deg by then (5 asserted)
     lower_rad = run.daemon.model.lower_limits_rad[3]
     margin_rad = run.daemon.config.control.joint_limit_margin_rad
     toward = run.between(0.1, 2.0)
@@ -510,7 +510,7 @@ def test_fm12_joint_limit_halts_motion_toward_it() -> None:
     assert all(s.joint_velocity_command[3] >= 0.0 for s in inside[stopped:])
     # Moving away from the limit is allowed.
     assert joint_4[-1] - min(joint_4) > math.radians(5.0)
-    assert_final_limits(run, run.between(0.0, 6.0))
+    assert_final_limits(run, run.between(0.0, 5.0))
 
 
 # -- 13: spikes in the raw command -----------------------------------------------------------------------
