@@ -84,6 +84,10 @@ def jump_allowance(safety: SafetyConfig, elapsed_s: float) -> tuple[float, float
 
 def real_number(value: object) -> float:
     """``value`` as a finite float; raise :class:`SampleRejected` (``invalid`` / ``non_finite``)."""
+    if type(value) is float:  # the common case, without the numbers ABC's (slow) isinstance checks
+        if not isfinite(value):
+            raise SampleRejected("non_finite")
+        return value
     if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
         raise SampleRejected("invalid")
     number = float(value)
@@ -126,6 +130,10 @@ def _key_part(value: object) -> object:
     # guard keeps the last sample, and so its attributes, alive: the id cannot be reused meanwhile).
     if value is None:
         return None
+    if type(value) is float:  # the common cases first: the ABC checks below cost more
+        return ("f", struct.pack("<d", value))
+    if type(value) is int:
+        return ("i", value)
     if isinstance(value, numbers.Integral):
         return ("i", int(value))
     if isinstance(value, numbers.Real):
@@ -269,8 +277,10 @@ class BodySampleGuard:
         device = getattr(sample, "device_time_s", None)
         device_time_s = None if device is None else real_number(device)
         frame = getattr(sample, "frame_number", None)
-        if frame is not None and (
-            isinstance(frame, bool | np.bool_) or not isinstance(frame, numbers.Integral)
+        if (
+            frame is not None
+            and type(frame) is not int
+            and (isinstance(frame, bool | np.bool_) or not isinstance(frame, numbers.Integral))
         ):
             raise SampleRejected("invalid")
         frame_number = None if frame is None else int(frame)
