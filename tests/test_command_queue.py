@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -97,6 +98,7 @@ def test_concurrent_submitters_lose_and_duplicate_nothing() -> None:
     assert queue.refused == 0
 
 
+@pytest.mark.slow
 @given(
     st.lists(st.one_of(st.sampled_from((*COMMANDS, "bogus")), st.just("<drain>")), max_size=60),
     st.integers(min_value=1, max_value=8),

@@ -48,6 +48,7 @@ def test_position_map_is_a_reflection() -> None:
     assert_allclose(position_unity_to_right_handed([1.0, 2.0, 3.0]), [3.0, -1.0, 2.0])
 
 
+@pytest.mark.slow
 @given(quaternions)
 def test_quaternion_map_equals_matrix_conjugation(quat_unity: np.ndarray) -> None:
     expected = rotation_unity_to_right_handed(unity_rotation(quat_unity))
@@ -55,6 +56,7 @@ def test_quaternion_map_equals_matrix_conjugation(quat_unity: np.ndarray) -> Non
     assert_allclose(np.linalg.det(expected), 1.0, atol=1e-12)
 
 
+@pytest.mark.slow
 @given(quaternions, vectors)
 def test_rotating_then_converting_equals_converting_then_rotating(
     quat_unity: np.ndarray, point: np.ndarray
@@ -66,6 +68,7 @@ def test_rotating_then_converting_equals_converting_then_rotating(
     assert_allclose(position_unity_to_right_handed(rotated_in_unity), rotated_in_rh, atol=1e-9)
 
 
+@pytest.mark.slow
 @given(quaternions, vectors)
 def test_inverse_maps_round_trip(quat: np.ndarray, point: np.ndarray) -> None:
     assert_allclose(position_unity_to_right_handed(position_right_handed_to_unity(point)), point)

@@ -258,6 +258,7 @@ def test_a_command_that_missed_its_instant_is_dropped(
     assert [index_of(s) for s in arm.sent_speeds()[before:]] == [1, 2, 4]
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(events=st.lists(st.tuples(st.floats(0.0, 0.04), st.booleans()), min_size=1, max_size=120))
 def test_throttle_invariants(events: list[tuple[float, bool]]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -28,6 +29,7 @@ def test_shape_link_known_values() -> None:
     assert_allclose(link, [1.0, 0.0, 0.0], atol=1e-12)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(rotations, vectors, vectors)
 def test_shaped_link_puts_the_tip_on_the_point(
@@ -40,12 +42,14 @@ def test_shaped_link_puts_the_tip_on_the_point(
     assert np.isclose(np.linalg.norm(link), np.linalg.norm(point - body))
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(vectors, velocities, steps_s)
 def test_joystick_step_is_v_dt(desired: np.ndarray, velocity: np.ndarray, dt_s: float) -> None:
     assert_allclose(joystick_step(desired, velocity, dt_s) - desired, velocity * dt_s, atol=1e-15)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(vectors, rotations, velocities, steps_s)
 def test_dual_step_grows_the_link_by_rotated_velocity(
@@ -56,6 +60,7 @@ def test_dual_step_grows_the_link_by_rotated_velocity(
     )
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(vectors, rotations, vectors, velocities, steps_s)
 def test_dual_step_moves_the_tip_by_v_dt_in_world(

@@ -243,6 +243,7 @@ def model_defs(draw: st.DrawFn, version: NatNetVersion) -> ModelDef:
     return ModelDef(draw(tuples_of(st.one_of(options), 5)))  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", VERSIONS, ids=str)
 @settings(max_examples=40, deadline=None)
 @given(data=st.data())
@@ -252,6 +253,7 @@ def test_frame_round_trip(version: NatNetVersion, data: st.DataObject) -> None:
     assert decode_packet(packet, version) == frame
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("version", VERSIONS, ids=str)
 @settings(max_examples=40, deadline=None)
 @given(data=st.data())
@@ -262,6 +264,7 @@ def test_model_def_round_trip(version: NatNetVersion, data: st.DataObject) -> No
     assert decoded == model_def
 
 
+@pytest.mark.slow
 @settings(deadline=None)
 @given(
     st.builds(
@@ -304,12 +307,14 @@ def _decode_everything(data: bytes, version: NatNetVersion) -> None:
             decode()
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=400), st.sampled_from(VERSIONS))
 def test_arbitrary_bytes_raise_only_the_codec_error(data: bytes, version: NatNetVersion) -> None:
     _decode_everything(data, version)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(st.data(), st.sampled_from(VERSIONS))
 def test_damaged_frames_raise_only_the_codec_error(data: st.DataObject, version: NatNetVersion) -> None:
@@ -351,6 +356,7 @@ def test_known_rotations(axis_yup: tuple[float, float, float], axis_zup: tuple[f
     np.testing.assert_allclose(quat_yup_to_zup(_quat_about(axis_yup, angle)), _quat_about(axis_zup, angle))
 
 
+@pytest.mark.slow
 @settings(deadline=None)
 @given(st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda q: sum(c * c for c in q) > 0.01))
 def test_quaternion_conversion_is_the_conjugated_rotation(quat: tuple[float, float, float, float]) -> None:

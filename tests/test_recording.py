@@ -166,6 +166,7 @@ def test_truncation_at_every_record_boundary(tmp_path: Path, small: Small) -> No
         check_truncated(tmp_path, data, states, spans, length)
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(fraction=st.floats(0.0, 1.0, exclude_max=True))
 def test_truncation_anywhere(tmp_path: Path, small: Small, fraction: float) -> None:
@@ -183,6 +184,7 @@ def check_truncated(
     assert list(read.states) == states[: states_before(spans, length)], length
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_a_flipped_byte_stops_the_read_at_the_bad_record(
@@ -221,6 +223,7 @@ def test_overwritten_bytes_never_raise(tmp_path: Path, small: Small, start: int,
         assert len(read.states) >= states_before(spans, start)
 
 
+@pytest.mark.slow
 def test_a_crash_loses_at_most_the_last_flush_interval(tmp_path: Path) -> None:
     """The file as the OS holds it after every write, never closed: a kill -9 at that moment."""
     path = tmp_path / "crash.mcap"
@@ -246,6 +249,7 @@ def test_a_crash_loses_at_most_the_last_flush_interval(tmp_path: Path) -> None:
     assert read_recording(path).complete
 
 
+@pytest.mark.slow
 def test_kill_9_keeps_everything_older_than_one_interval(tmp_path: Path) -> None:
     """A real process killed with SIGKILL while it records on the real monotonic clock.
 

@@ -116,6 +116,7 @@ def _angles_inside(model: RobotModel, rng: np.random.Generator, margin: float = 
     angular_cap_rad_s=st.floats(0.05, 1.74),
     with_positions=st.booleans(),
 )
+@pytest.mark.slow
 def test_speed_caps_always_hold(
     models: dict[str, RobotModel],
     name: str,
@@ -195,6 +196,7 @@ def test_limit_scale_is_one_under_the_caps_and_exact_over_them(
     damping=st.floats(0.001, 0.2),
     near_fraction=st.floats(0.2, 1.0),
 )
+@pytest.mark.slow
 def test_clamping_never_moves_a_joint_deeper_into_its_margin(
     models: dict[str, RobotModel],
     name: str,
@@ -246,6 +248,7 @@ def test_clamping_lets_a_joint_leave_its_limit_and_the_others_take_over(gen3: Ro
 
 
 # The pseudo-inverse ---------------------------------------------------------------------------------
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(name=st.sampled_from(["gen3", "jaco2"]), seed=st.integers(0, 2**32 - 1))
 def test_undamped_least_squares_is_the_pseudo_inverse(

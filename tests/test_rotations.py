@@ -97,6 +97,7 @@ def test_rotation_about_z_composes_by_adding_angles() -> None:
 
 
 # Round trips -------------------------------------------------------------------------------------
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(quats)
 def test_quat_to_matrix_is_a_rotation(quat: np.ndarray) -> None:
@@ -105,6 +106,7 @@ def test_quat_to_matrix_is_a_rotation(quat: np.ndarray) -> None:
     assert np.linalg.det(rotation) == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(quats)
 def test_quat_matrix_quat_round_trip(quat: np.ndarray) -> None:
@@ -114,6 +116,7 @@ def test_quat_matrix_quat_round_trip(quat: np.ndarray) -> None:
     assert _same_rotation_quat(back, quat)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(quats)
 def test_matrix_quat_matrix_round_trip(quat: np.ndarray) -> None:
@@ -121,6 +124,7 @@ def test_matrix_quat_matrix_round_trip(quat: np.ndarray) -> None:
     assert_allclose(quat_to_matrix(matrix_to_quat(rotation)), rotation, atol=1e-12)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(quats, st.floats(0.1, 10.0))
 def test_quaternion_scale_does_not_matter(quat: np.ndarray, scale: float) -> None:
@@ -128,6 +132,7 @@ def test_quaternion_scale_does_not_matter(quat: np.ndarray, scale: float) -> Non
     assert_allclose(quat_to_matrix(-quat), quat_to_matrix(quat), atol=1e-12)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(quats, quats)
 def test_hamilton_product_matches_matrix_product(a: np.ndarray, b: np.ndarray) -> None:
@@ -135,12 +140,14 @@ def test_hamilton_product_matches_matrix_product(a: np.ndarray, b: np.ndarray) -
     assert_allclose(quat_to_matrix(quat_multiply(a, b)), quat_to_matrix(a) @ quat_to_matrix(b), atol=1e-12)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(rotation_vectors)
 def test_axis_angle_round_trip(rotation_vector: np.ndarray) -> None:
     assert_allclose(matrix_to_axis_angle(axis_angle_to_matrix(rotation_vector)), rotation_vector, atol=1e-9)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(rotation_vectors)
 def test_axis_angle_matches_the_quaternion_of_half_the_angle(rotation_vector: np.ndarray) -> None:
@@ -189,6 +196,7 @@ def test_pose_transform_point_known() -> None:
     assert_allclose(RigidPose.identity().transform_point(EX), EX)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(poses, poses, positions)
 def test_compose_applies_child_first(parent: RigidPose, child: RigidPose, point: np.ndarray) -> None:
@@ -198,6 +206,7 @@ def test_compose_applies_child_first(parent: RigidPose, child: RigidPose, point:
     )
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(poses, poses, poses)
 def test_compose_is_associative(a: RigidPose, b: RigidPose, c: RigidPose) -> None:
@@ -206,6 +215,7 @@ def test_compose_is_associative(a: RigidPose, b: RigidPose, c: RigidPose) -> Non
     assert_allclose(left.rotation, right.rotation, atol=1e-12)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(poses, positions)
 def test_inverse_undoes_the_pose(pose: RigidPose, point: np.ndarray) -> None:
@@ -218,6 +228,7 @@ def test_inverse_undoes_the_pose(pose: RigidPose, point: np.ndarray) -> None:
     assert_allclose(twice.rotation, pose.rotation, atol=1e-12)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(positions, quats)
 def test_pose_from_position_quat_round_trip(position: np.ndarray, quat: np.ndarray) -> None:

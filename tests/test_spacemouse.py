@@ -360,6 +360,7 @@ def test_real_discovery_needs_libhidapi_and_says_how_to_install_it() -> None:
         source.close()
 
 
+@pytest.mark.slow
 def test_importing_the_adapter_does_not_import_the_vendor_library() -> None:
     code = (
         "import sys, adapters.spacemouse, adapters.spacemouse.device; "

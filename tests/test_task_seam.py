@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+import pytest
 
 from daemon.clock import SimulatedClock
 from daemon.config import parse_config
@@ -32,6 +33,7 @@ class _FailingTrial(SingleTrial):
         return {"kind": "single_trial"}
 
 
+@pytest.mark.slow
 def test_a_task_that_raises_is_a_fault_with_a_controlled_stop() -> None:
     config = parse_config({"zenoh": {"enabled": False}, "control": {"mode": "joystick"}}, "<test>")
     clock = SimulatedClock()

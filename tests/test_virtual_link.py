@@ -90,6 +90,7 @@ def _run(mode: ControlMode, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]
 
 
 # The paper's equivalences ------------------------------------------------------------------------
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(scenarios(still_body=True))
 def test_dual_equals_joystick_when_body_is_still(scenario: Scenario) -> None:
@@ -101,6 +102,7 @@ def test_dual_equals_joystick_when_body_is_still(scenario: Scenario) -> None:
     assert_allclose(joystick, scenario.start_position_in_world + integral, atol=ATOL_M)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(scenarios(resting_joystick=True))
 def test_dual_equals_body_when_joystick_rests(scenario: Scenario) -> None:
@@ -110,6 +112,7 @@ def test_dual_equals_body_when_joystick_rests(scenario: Scenario) -> None:
     assert_allclose(dual_links, body_links, atol=ATOL_M)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(scenarios())
 def test_body_mode_is_a_rigid_link(scenario: Scenario) -> None:
@@ -123,6 +126,7 @@ def test_body_mode_is_a_rigid_link(scenario: Scenario) -> None:
         assert_allclose(point, pose.transform_point(link_t0), atol=ATOL_M)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(scenarios(), st.booleans())
 def test_joystick_mode_moves_desired_by_v_dt(scenario: Scenario, with_body: bool) -> None:
@@ -141,6 +145,7 @@ def test_joystick_mode_moves_desired_by_v_dt(scenario: Scenario, with_body: bool
         previous = output.desired_position_in_world
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(scenarios())
 def test_dual_mode_moves_link_by_rotated_velocity(scenario: Scenario) -> None:
@@ -163,6 +168,7 @@ def test_dual_mode_moves_link_by_rotated_velocity(scenario: Scenario) -> None:
 EVENTS = ("none", "none", "none", "none", "reattach", "lost", "lost", *MODES)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(scenarios(), st.sampled_from(MODES), st.data())
 def test_reattach_mode_switch_and_body_loss_never_jump(
@@ -222,6 +228,7 @@ def test_reattach_mode_switch_and_body_loss_never_jump(
         previous_pose = body
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["body", "dual"])
 @settings(max_examples=60, deadline=None)
 @given(scenario=scenarios(), lost_steps=st.integers(1, 30), moved_while_lost=start_poses)

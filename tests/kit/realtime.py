@@ -16,13 +16,9 @@ LOOPBACK = "127.0.0.1"
 POLL_TIMEOUT_S = 5.0
 
 
-def free_port(kind: socket.SocketKind = socket.SOCK_STREAM) -> int:
-    """A port on 127.0.0.1 that was free a moment ago (bound to port 0, then released).
-
-    Args:
-        kind: ``SOCK_STREAM`` for a TCP port, ``SOCK_DGRAM`` for a UDP one.
-    """
-    with socket.socket(socket.AF_INET, kind) as probe:
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (bound to port 0, then released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.bind((LOOPBACK, 0))
         return int(probe.getsockname()[1])
 
