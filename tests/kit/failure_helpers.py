@@ -35,6 +35,7 @@ from daemon.clock import SimulatedClock
 from daemon.commands.queue import CommandRequest
 from daemon.config.models import Config
 from daemon.runtime import Daemon
+from daemon.sense.input_frame import LiveInputs
 from protocol.state import StateMessage
 
 from .realtime import wait_until
@@ -223,12 +224,17 @@ class LoopRun:
     @property
     def body(self) -> Any:
         """The body source the pipeline reads (the wrapper given to :meth:`start`, if any)."""
-        return self.daemon.pipeline.inputs.body
+        return self._live_inputs().body
 
     @property
     def joystick(self) -> Any:
         """The joystick source the pipeline reads (the wrapper given to :meth:`start`, if any)."""
-        return self.daemon.pipeline.inputs.joystick
+        return self._live_inputs().joystick
+
+    def _live_inputs(self) -> LiveInputs:
+        inputs = self.daemon.pipeline.inputs
+        assert isinstance(inputs, LiveInputs)  # what the daemon builds
+        return inputs
 
     @property
     def dt_s(self) -> float:
