@@ -27,7 +27,7 @@ from daemon.sense.input_frame import InputFrame
 
 USES_BODY: dict[ControlMode, bool] = {"joystick": False, "body": True, "dual": True}
 USES_JOYSTICK: dict[ControlMode, bool] = {"joystick": True, "body": False, "dual": True}
-_STALE_JOYSTICK_STATES = ("decelerate", "zero", "lost")
+_STOPPING_JOYSTICK_STATES = ("unhealthy", "decelerate", "zero", "lost")
 # Body health reports that mean the poses themselves are wrong, not just absent: the source is
 # dropped at once (a controlled stop). Every other report (occluded, missing, no frames, stale, a
 # bridge's own flag, ...) means "no new sample": LiveInputs hands no sample read under a report to the
@@ -81,12 +81,8 @@ def input_stop_reason(mode: ControlMode, frame: InputFrame) -> str | None:
     """While armed: the input problem that starts a controlled stop, or None."""
     if USES_BODY[mode] and (frame.body_health in UNTRUSTED_BODY_HEALTH or frame.body.state != "fresh"):
         return _body_reason(frame)
-    joystick = frame.joystick
-    if USES_JOYSTICK[mode]:
-        if joystick.state == "unhealthy":
-            return f"joystick_{joystick.health}"
-        if joystick.state in _STALE_JOYSTICK_STATES:
-            return "joystick_stale"
+    if USES_JOYSTICK[mode] and frame.joystick.state in _STOPPING_JOYSTICK_STATES:
+        return frame.joystick_problem
     return None
 
 
@@ -103,6 +99,9 @@ def input_cut_reason(
             if source == "body":
                 return _body_reason(frame)
             health = frame.joystick.health
+            problem = frame.joystick_problem
+            if problem is not None:
+                return problem
             return "joystick_stale" if health is None else f"joystick_{health}"
     return None
 

@@ -119,6 +119,16 @@ class InputFrame:
         return f"body_{state}"
 
     @property
+    def joystick_problem(self) -> str | None:
+        """Why the joystick is not usable now, in the same words everywhere (the reasons, the stop, the
+        cut): the adapter's own report (``joystick_unplugged``) or the guard's verdict on a value that
+        moves and has aged (``joystick_stale``, then ``joystick_lost``); None while it is usable."""
+        joystick = self.joystick
+        if joystick.state == "unhealthy":
+            return f"joystick_{joystick.health}"
+        return _JOYSTICK_REASONS.get(joystick.state)
+
+    @property
     def reasons(self) -> tuple[str, ...]:
         """Machine-readable reasons why an input is not usable now (``body_stale``, ...)."""
         joystick = self.joystick
@@ -135,10 +145,9 @@ class InputFrame:
         reasons: list[str] = []
         if self.body_problem is not None:
             reasons.append(self.body_problem)
-        if joystick.state == "unhealthy":
-            reasons.append(f"joystick_{joystick.health}")
-        elif joystick.state in _JOYSTICK_REASONS:
-            reasons.append(_JOYSTICK_REASONS[joystick.state])
+        joystick_problem = self.joystick_problem
+        if joystick_problem is not None:
+            reasons.append(joystick_problem)
         elif joystick.needs_rest and not joystick.raw_at_rest:
             reasons.append("joystick_needs_rest")
         result = tuple(reasons)
