@@ -109,8 +109,25 @@ class StateMessage(_Frozen):
 
 
 def encode_state(message: StateMessage) -> bytes:
-    """JSON bytes of a state message (UTF-8)."""
-    return message.model_dump_json().encode()
+    """JSON bytes of a state message (UTF-8).
+
+    A tick's state goes to several displays (Zenoh, the recording); the message is frozen, so the
+    bytes of the last one encoded are kept and handed out again for the same message object.
+    """
+    last = _last_encoded
+    if last[0] is message:
+        return last[1]
+    payload = message.model_dump_json().encode()
+    _remember(message, payload)
+    return payload
+
+
+def _remember(message: StateMessage, payload: bytes) -> None:
+    global _last_encoded
+    _last_encoded = (message, payload)  # one tuple, replaced whole: safe to read from any thread
+
+
+_last_encoded: tuple[StateMessage | None, bytes] = (None, b"")
 
 
 def decode_state(payload: bytes | bytearray | memoryview | str) -> StateMessage:

@@ -60,3 +60,13 @@ def test_a_non_finite_number_is_shown_as_zero_and_named() -> None:
     assert shown == (1.5, 0.0, 0.0)
     assert reasons == ["display_non_finite:joint_positions"]
     assert _shown(np.array([0.25, -2.0]), reasons, "x") == (0.25, -2.0) and len(reasons) == 1
+
+
+def test_a_state_is_encoded_once_for_all_its_displays(states: list[StateMessage]) -> None:
+    from protocol.state import encode_state
+
+    first = encode_state(states[-1])
+    assert encode_state(states[-1]) is first  # the same message: the same bytes, not encoded again
+    other = encode_state(states[-2])
+    assert other is not first and other == states[-2].model_dump_json().encode()
+    assert encode_state(states[-1]) == first
