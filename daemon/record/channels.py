@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import pydantic_core
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -180,7 +181,8 @@ def number(value: float) -> Number:
 
 def numbers(values: Any) -> list[Number]:
     """A float sequence (or array) for JSON, element by element (:func:`number`)."""
-    return [number(float(v)) for v in values]
+    floats = values.tolist() if isinstance(values, np.ndarray) else [float(v) for v in values]
+    return [v if math.isfinite(v) else number(v) for v in floats]
 
 
 def to_float(value: Number) -> float:

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from pydantic_core import to_json
 
 from adapters.base import JointFeedback, JoystickSample, PoseSample
 from daemon.commands.queue import CommandReply, CommandRequest, Report
@@ -83,7 +84,8 @@ class _SourceReads:
         self.written: tuple[Any, ...] | None = None
 
     def changed(self) -> bool:
-        key = (repr(self.sample), self.health, self.dropped, self.last_drop_reason)
+        # The sample as JSON bytes: what would be written, so -0.0 and 0.0 differ (a replay needs both).
+        key = (to_json(self.sample), self.health, self.dropped, self.last_drop_reason)
         if key == self.written:
             return False
         self.written = key
@@ -228,10 +230,14 @@ class TappedSource(_Tap):
         super().__init__(inner, tape)
         self._reads = reads
         self._to_record = to_record
+        self._last_sample: Any = None
 
     def latest(self, now_s: float) -> Any:
         sample = self.inner.latest(now_s)
-        self._reads.sample = self._to_record(sample)
+        if sample is not self._last_sample or self._reads.sample is None:
+            # A source hands out the same (frozen) sample until a new one arrives: its record holds.
+            self._reads.sample = self._to_record(sample)
+            self._last_sample = sample
         return sample
 
     def health(self, now_s: float) -> str | None:
