@@ -7,7 +7,7 @@ run, each beside its anchor):
 - ``servo_floor_us_*``: the least any servo tick costs: Pinocchio's forward kinematics + Jacobian
   of the daemon's model at varying joint positions, and one damped least-squares solve;
 - ``daemon_tick_us_*``: ``pipeline.step()`` on the simulated clock (Gen3, dual mode, armed, the
-  trial running, the state published on Zenoh) minus the time spent inside the simulated
+  trial running, the state published on Zenoh and the run recorded) minus the time spent inside the simulated
   participant and the fake arm (``sim_fakes_us_*``), per tick; ``state_encode_us_p50``: one state
   message encoded as the publisher does;
 - the real-time loop on ``MonotonicClock`` at 1 kHz (and 200 Hz): start lateness, missed ticks and
@@ -33,6 +33,7 @@ import contextlib
 import json
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -78,8 +79,11 @@ def bench_servo_floor(ticks: int) -> dict[str, float]:
 
 
 def bench_daemon_tick(ticks: int) -> dict[str, float | int | str]:
-    """step() minus the fakes, per tick, armed with the trial running; and one state's encoding."""
-    with simulated_daemon(zenoh=True) as (daemon, clock):
+    """step() minus the fakes, per tick, armed with the trial running, the state published on Zenoh and
+    the run recorded; and one state's encoding."""
+    with tempfile.TemporaryDirectory() as folder, simulated_daemon(
+        zenoh=True, record_path=os.path.join(folder, "tick.mcap")
+    ) as (daemon, clock):
         pipeline = daemon.pipeline
         period_s = 1.0 / daemon.config.loop.rate_hz
         for _ in range(int(10.0 / period_s)):  # the participant arrives and arms (0.3 s, then retries)
@@ -99,8 +103,9 @@ def bench_daemon_tick(ticks: int) -> dict[str, float | int | str]:
             armed += state.status == "armed"
         encode = np.empty(min(ticks, 2000))
         for i in range(encode.size):
+            fresh = state.model_copy()  # a new message each time: encode_state keeps the last one's bytes
             began = time.perf_counter()
-            encode_state(state)
+            encode_state(fresh)
             encode[i] = time.perf_counter() - began
     t50, t99 = percentiles_us(steps - fakes)
     f50, f99 = percentiles_us(fakes)

@@ -69,9 +69,12 @@ def run_async(coroutine: Coroutine[Any, Any, Any]) -> Any:
 
 
 @contextlib.contextmanager
-def simulated_daemon(zenoh: bool) -> Iterator[tuple[Daemon, SimulatedClock]]:
+def simulated_daemon(zenoh: bool, record_path: str | None = None) -> Iterator[tuple[Daemon, SimulatedClock]]:
+    """A loopback daemon on the simulated clock at 200 Hz; publishing on Zenoh and recording to
+    ``record_path`` when asked (what the daemon's own tick includes)."""
     clock = SimulatedClock()
-    with Daemon(bench_config(200.0, zenoh), clock) as daemon:
+    extra = {"record": {"path": record_path}} if record_path is not None else None
+    with Daemon(bench_config(200.0, zenoh, extra), clock) as daemon:
         yield daemon, clock
 
 
@@ -101,8 +104,10 @@ def wrap_fakes(daemon: Daemon) -> list[float]:
     displays[:] = [timed(display) if display == observe else display for display in displays]
     for name in ("body_pose", "joystick"):
         setattr(operator, name, timed(getattr(operator, name)))
+    # The fake arm itself: under a recording, daemon.robot is its tap (the tap is the daemon's work).
+    robot = getattr(daemon.robot, "inner", daemon.robot)
     for name in ("read_feedback", "send_joint_velocities"):
-        setattr(daemon.robot, name, timed(getattr(daemon.robot, name)))
+        setattr(robot, name, timed(getattr(robot, name)))
     return spent
 
 
