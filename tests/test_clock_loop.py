@@ -20,6 +20,8 @@ from hypothesis import strategies as st
 from daemon.clock import MonotonicClock, SimulatedClock
 from daemon.loop import LoopStats, run_fixed_rate
 
+pytestmark = pytest.mark.slow  # real-clock loop runs
+
 RATE_HZ = 200.0
 PERIOD_S = 1.0 / RATE_HZ
 TOLERANCE_S = 1e-9

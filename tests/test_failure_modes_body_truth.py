@@ -56,6 +56,8 @@ from daemon.sense.input_guard import BodySampleGuard, jump_allowance
 from protocol.samples import BodySampleMessage, encode_sample
 from protocol.state import StateMessage
 
+pytestmark = pytest.mark.slow  # simulated loop runs, Zenoh and UDP rigs, hypothesis
+
 LIMITS = AgeLimits()  # the defaults: 50 ms / 100 ms / 1 s
 DESIRED_STEP_BOUND_M = 0.003  # the thorax paths here move the desired point ~0.5 mm a tick
 
@@ -274,9 +276,8 @@ def test_any_source_that_keeps_sending_under_a_health_report_ages_like_a_silent_
     """The rule lives in the stage every body source goes through, not in an adapter: a source that
     hands out a new sample every tick while its health() says ``occluded`` is judged by its last
     healthy sample."""
-    with LoopRun.start(loopback_config("body")) as run:
-        body = ScriptedBody(run.pipeline.inputs.body)  # the simulated participant, new samples each tick
-        run.pipeline.inputs.body = body
+    with LoopRun.start(loopback_config("body"), body=ScriptedBody) as run:
+        body = run.body  # the simulated participant, new samples each tick
         run.arm_at(0.3)
         run.at(1.0, setter(body, "health_reason", "occluded"))
         run.arm_at(1.2)

@@ -48,7 +48,6 @@ Mapping (failure mode -> tests):
    ``test_fm09_malformed_headset_payloads_are_dropped_and_never_keep_the_body_alive``,
    ``test_fm09_malformed_bridge_payloads_are_dropped_and_never_keep_the_body_alive``
 
-The xfail tests (strict) pin down where the daemon deviates from the catalogue today; each says why.
 """
 
 from __future__ import annotations
@@ -82,35 +81,12 @@ from common.rotations import RigidPose
 from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.state import StateMessage, decode_state, encode_state
 
+pytestmark = pytest.mark.slow  # simulated loop runs, Zenoh and UDP rigs
+
 SIGNALLING_NAN = struct.unpack("<d", struct.pack("<Q", 0x7FF0000000000001))[0]
 TICK_S = 0.005  # the default 200 Hz loop
 EPS = 1e-9
 
-BRIEF_OCCLUSION_BUG = (
-    "daemon bug: LiveInputs.read resets the body guard whenever the body adapter's health() is not None, "
-    "so one NatNet frame with tracking_valid false (or the body missing) makes the body unusable at once: "
-    "input_cut_reason cuts the command to exactly zero in the same tick (no ramp at the stop deceleration) "
-    "and latches a stop, instead of a controlled stop after the stale limit (safety catalogue, mode 1)"
-)
-INTERNAL_NAN_RAMP_BUG = (
-    "daemon bug: a non-finite Jacobian or effector pose makes limit_command return zero at once "
-    "(state_non_finite), so the fault 'command_non_finite' completes in the same tick without the ramp of "
-    "a controlled stop, although the previous command is finite and could be ramped (mode 3)"
-)
-NAN_STATE_BUG = (
-    "daemon bug: a non-finite effector pose reaches build_state; the published state carries NaN, which "
-    "encode_state writes as null, so decode_state (headset, viewers, recording replay) rejects that message"
-)
-STUCK_CUT_BUG = (
-    "daemon bug: once the SpaceMouse adapter reports health 'stuck' (stuck_timeout_s 0.1 s, equal to "
-    "joystick_age_limits.zero_s), the joystick guard's state is 'unhealthy' instead of 'zero', and "
-    "gate.input_cut_reason only cuts on 'zero'/'lost': the ramp runs on beyond zero_s, so a stale non-zero "
-    "joystick value still commands motion after the age at which the command must be exactly zero"
-)
-RELOCALIZATION_RAMP_BUG = (
-    "daemon bug (same cause as mode 1): the headset's 'relocalized' health resets the body guard, the "
-    "command is cut to zero in one tick instead of a controlled stop (mode 7 asks for a controlled stop)"
-)
 
 zenoh_required = pytest.mark.skipif(
     importlib.util.find_spec("zenoh") is None, reason="the Zenoh bindings are not installed"
@@ -264,9 +240,8 @@ def test_fm01_natnet_body_lost_stops_latches_and_reanchors(motive: FakeMotiveSer
 
 
 def test_fm01_source_without_new_samples_ramps_then_zero_then_latches() -> None:
-    with LoopRun.start(loopback_config("body")) as run:
-        body = ScriptedBody(run.pipeline.inputs.body)
-        run.pipeline.inputs.body = body
+    with LoopRun.start(loopback_config("body"), body=ScriptedBody) as run:
+        body = run.body
         limits = run.daemon.config.inputs.body_age_limits
         reacquire = run.daemon.config.safety.reacquire_frames
         run.arm_at(0.3)
@@ -387,9 +362,8 @@ NON_FINITE_BODY: dict[str, Callable[[PoseSample], PoseSample]] = {
 
 
 def test_fm03_non_finite_body_samples_are_dropped_counted_and_never_reach_the_robot() -> None:
-    with LoopRun.start(loopback_config("body")) as run:
-        body = ScriptedBody(run.pipeline.inputs.body)
-        run.pipeline.inputs.body = body
+    with LoopRun.start(loopback_config("body"), body=ScriptedBody) as run:
+        body = run.body
         run.arm_at(0.3)
         times = [1.1 + 0.05 * i for i in range(len(NON_FINITE_BODY))]
         for t_s, edit in zip(times, NON_FINITE_BODY.values(), strict=True):
@@ -416,9 +390,8 @@ def test_fm03_non_finite_body_samples_are_dropped_counted_and_never_reach_the_ro
 
 
 def test_fm03_a_lasting_nan_stream_is_a_stale_body_and_a_controlled_stop() -> None:
-    with LoopRun.start(loopback_config("body")) as run:
-        body = ScriptedBody(run.pipeline.inputs.body)
-        run.pipeline.inputs.body = body
+    with LoopRun.start(loopback_config("body"), body=ScriptedBody) as run:
+        body = run.body
         run.arm_at(0.3)
         run.at(1.2, setter(body, "edit", lambda s, now: NON_FINITE_BODY["nan_position"](s)))
         run.run(1.6)
@@ -463,9 +436,9 @@ def test_fm03_natnet_nan_frame_is_dropped_and_counted(motive: FakeMotiveServer) 
 
 
 def test_fm03_non_finite_joystick_deflection_is_dropped_and_counted() -> None:
-    with LoopRun.start(loopback_config("joystick", task={"enabled": False})) as run:
-        joystick = ScriptedJoystick(run.pipeline.inputs.joystick)
-        run.pipeline.inputs.joystick = joystick
+    config = loopback_config("joystick", task={"enabled": False})
+    with LoopRun.start(config, joystick=ScriptedJoystick) as run:
+        joystick = run.joystick
         run.arm_at(0.1)
         run.at(0.2, setter(joystick, "override", (0.6, 0.0, 0.2)))
         bad = [
@@ -572,9 +545,8 @@ def test_fm03_non_finite_effector_pose_never_reaches_the_state_message() -> None
 
 
 def test_fm04_bad_quaternions_are_rejected_and_near_unit_ones_normalised() -> None:
-    with LoopRun.start(loopback_config("body")) as run:
-        body = ScriptedBody(run.pipeline.inputs.body)
-        run.pipeline.inputs.body = body
+    with LoopRun.start(loopback_config("body"), body=ScriptedBody) as run:
+        body = run.body
         tolerance = run.daemon.config.safety.quat_norm_tolerance
         rejected = {
             "zero": lambda s: replace(s, quat_xyzw=np.zeros(4)),
@@ -611,9 +583,8 @@ def test_fm04_bad_quaternions_are_rejected_and_near_unit_ones_normalised() -> No
 
 def test_fm04_sign_flip_every_other_frame_makes_no_spike() -> None:
     def run_with(flip: bool) -> LoopRun:
-        run = LoopRun.start(loopback_config("body"))
-        body = ScriptedBody(run.pipeline.inputs.body)
-        run.pipeline.inputs.body = body
+        run = LoopRun.start(loopback_config("body"), body=ScriptedBody)
+        body = run.body
         count = [0]
 
         def flip_every_other(sample: PoseSample, now_s: float) -> PoseSample:
@@ -643,9 +614,8 @@ def test_fm04_sign_flip_every_other_frame_makes_no_spike() -> None:
 
 
 def test_fm05_single_frame_jump_is_rejected_and_the_last_good_sample_held() -> None:
-    with LoopRun.start(loopback_config("body")) as run:
-        body = ScriptedBody(run.pipeline.inputs.body)
-        run.pipeline.inputs.body = body
+    with LoopRun.start(loopback_config("body"), body=ScriptedBody) as run:
+        body = run.body
         safety = run.daemon.config.safety
         half = math.radians(1.5 * safety.jump_angle_deg) / 2.0
         turn = np.array([0.0, 0.0, math.sin(half), math.cos(half)])

@@ -77,6 +77,7 @@ def test_starts_at_rest_at_the_start_pose() -> None:
     assert feedback.receive_time_s == 5.0 and feedback.fault is None
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(schedules(), st.floats(0.001, 0.5))
 def test_no_lag_no_latency_integrates_exactly(
@@ -115,6 +116,7 @@ def _euler(
     return positions, velocities
 
 
+@pytest.mark.slow
 def test_first_order_lag_matches_a_fine_euler_integration() -> None:
     schedule = [(0.0, np.array([0.5, -0.3, 0.2])), (0.07, np.array([-0.4, 0.6, 0.0])), (0.19, np.zeros(3))]
     for lag_s, latency_s in ((0.03, 0.0), (0.05, 0.012)):
@@ -221,6 +223,7 @@ def test_close_stops() -> None:
     assert_allclose(robot.active_command_rad_s, 0.0)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(schedules(), st.floats(0.0, 0.03), st.floats(0.0, 0.05))
 def test_joint_limits_hold(schedule: list[tuple[float, np.ndarray]], lag_s: float, latency_s: float) -> None:
@@ -245,6 +248,7 @@ def test_limited_joint_stops_at_its_limit_continuous_joint_does_not() -> None:
     assert_allclose(robot.read_feedback(11.0).positions_rad, [10.0, 0.3, -0.9], atol=1e-12)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(schedules(), st.floats(0.0, 0.05), st.floats(0.0, 0.05), st.sampled_from([0.001, 0.005, 0.013, 0.05]))
 def test_results_do_not_depend_on_polling(
@@ -299,6 +303,7 @@ class _AlwaysExact(FakeRobot):
         return False
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(schedules(), st.floats(0.0, 0.05), st.floats(0.0, 0.05))
 def test_the_quick_path_is_the_exact_one_bit_for_bit(

@@ -330,6 +330,7 @@ def body_steps(draw: st.DrawFn) -> list[tuple[str, float, object]]:
     return steps
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(steps=body_steps(), frames=st.integers(1, 4))
 def test_body_guard_invariants(steps: list[tuple[str, float, object]], frames: int) -> None:
@@ -377,6 +378,7 @@ def test_body_guard_invariants(steps: list[tuple[str, float, object]], frames: i
         previous = result
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(
     values=st.lists(
@@ -522,6 +524,7 @@ def test_a_zero_deadband_still_has_a_rest() -> None:
 JOY_VALUE = st.one_of(st.floats(-2.0, 2.0), WILD, st.sampled_from([0.0, 0.01, -0.05]))
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(
     steps=st.lists(

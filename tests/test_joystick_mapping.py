@@ -115,6 +115,7 @@ def test_config_rejects_axes_that_are_not_a_signed_permutation(axes: tuple[str, 
         JoystickMappingConfig(axes_in_world=axes)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(deflections, deadbands, st.floats(0.01, 0.5))
 def test_speed_per_axis_never_exceeds_the_gain(

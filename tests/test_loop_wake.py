@@ -19,6 +19,8 @@ from daemon.clock import MonotonicClock
 from daemon.loop import run_fixed_rate
 from daemon.wake_timer import WakeTimer, open_wake_timer
 
+pytestmark = pytest.mark.slow  # real-clock wake-ups
+
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="timerfd is Linux's")
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from adapters.base import RobotDescription
 from adapters.loopback.config import FakeRobotConfig
@@ -22,6 +23,8 @@ from daemon.config.models import Config
 from daemon.decide.supervisor import SafetySupervisor
 from daemon.loop import LATENESS_WINDOW, LoopStats
 from daemon.runtime import Daemon
+
+pytestmark = pytest.mark.slow  # a long loopback run
 
 RATE_HZ = 200.0
 PERIOD_S = 1.0 / RATE_HZ

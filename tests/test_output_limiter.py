@@ -368,6 +368,7 @@ def _scenario(model: RobotModel, data: st.DataObject) -> tuple[OutputLimits, np.
     return limits, q, previous * scale * data.draw(st.floats(0.0, 1.5))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", MODEL_NAMES)
 @PROPERTY
 @given(data=st.data())
@@ -401,6 +402,7 @@ def test_every_output_holds_the_caps_and_the_rate_limit(
         previous = out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", MODEL_NAMES)
 @PROPERTY
 @given(data=st.data())
@@ -432,6 +434,7 @@ def test_a_stop_reaches_exactly_zero_in_time(
             assert_array_equal(previous, np.zeros(n))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", MODEL_NAMES)
 @PROPERTY
 @given(data=st.data())

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from kit.robot_tap import RobotTap, tapping
 from kit.safety_helpers import (
     RecordingRobot,
     ScriptedInputs,
@@ -50,6 +51,8 @@ from daemon.task.targets import trial_targets
 from daemon.task.trial import Trial
 from protocol.state import StateMessage, decode_state, encode_state
 
+pytestmark = pytest.mark.slow  # 10 s simulated trials, four arms and modes
+
 TICK_S = 0.005
 # A healthy loopback run: before the arm only the body's acquisition is reported; once armed only
 # the output stages may act (no input problem, no stop, no latch).
@@ -77,10 +80,12 @@ def _loopback_run(mode: ControlMode, robot_model: str, duration_s: float) -> Loo
         {"zenoh": {"enabled": False}, "control": {"mode": mode}, "robot": {"model": robot_model}}
     )
     clock = SimulatedClock()
-    with Daemon(config, clock) as daemon:
-        assert isinstance(daemon.robot, FakeRobot)
-        recorder = RecordingRobot(daemon.robot)
-        daemon.pipeline.robot = recorder
+    taps: list[RobotTap] = []
+    with Daemon(config, clock, create_adapter=tapping(taps)) as daemon:
+        (recorder,) = taps
+        assert isinstance(recorder.inner, FakeRobot)
+        assert [event.kind for event in recorder.events] == ["stop"]  # to an arm it has just opened
+        recorder.forget()
         reached: list[int] = []
         daemon.pipeline.on_target_reached.append(lambda result: reached.append(result.index))
         states = []

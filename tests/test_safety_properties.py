@@ -34,8 +34,6 @@ and unit, and between two consecutive ticks that both use one it neither flips s
 ``safety.jump_position_m`` times the largest frame-gap widening; once the status is disarmed or
 fault the fake arm follows a zero command, and every stop that ends (armed / stopping -> disarmed /
 fault) called the robot's ``stop()`` in that tick. Closing the daemon leaves the arm stopped.
-
-One finding is kept as a strict xfail at the end (see its reason).
 """
 
 from __future__ import annotations
@@ -47,12 +45,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, event, settings
 from hypothesis import strategies as st
 from hypothesis.control import currently_in_test_context
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 from kit.safety_helpers import SettableBodySource, SettableJoystickSource
 
+from adapters import registry
 from adapters.base import JointFeedback, JoystickSample, PoseSample
 from adapters.loopback.fake_robot import FakeRobot
 from common.arrays import FloatArray
@@ -62,6 +62,8 @@ from daemon.commands.queue import CommandReply, CommandRequest
 from daemon.config.models import Config
 from daemon.runtime import Daemon
 from protocol.state import PoseMessage, StateMessage, decode_state, encode_state
+
+pytestmark = pytest.mark.slow  # hypothesis over whole pipeline runs
 
 SNAN_LOW = struct.unpack("<d", struct.pack("<Q", 0x7FF0000000000001))[0]
 SNAN_HIGH = struct.unpack("<d", struct.pack("<Q", 0x7FF4000000000000))[0]
@@ -277,20 +279,27 @@ class PipelineSafety(RuleBasedStateMachine):
         }
         self.config = Config.model_validate(document)
         self.clock = SimulatedClock()
-        self.daemon = Daemon(self.config, self.clock)
-        pipeline = self.daemon.pipeline
-        self.pipeline = pipeline
-        fake = self.daemon.robot
-        assert isinstance(fake, FakeRobot)
-        self.fake = fake
-        self.robot = RecordingRobot(fake, lambda: pipeline.supervisor.status)
-        pipeline.robot = self.robot
-        pipeline.displays.clear()  # the simulated participant's eyes: not needed, and it costs time
-        # Sources whose newest sample (any object at all, as the fuzzing draws it) the test sets.
+        # Sources whose newest sample (any object at all, as the fuzzing draws it) the test sets, and
+        # the fake arm behind a recorder: handed to the daemon as it builds its slots.
         self.body = SettableBodySource()
         self.joystick = SettableJoystickSource()
-        pipeline.inputs.body = self.body  # type: ignore[attr-defined]
-        pipeline.inputs.joystick = self.joystick  # type: ignore[attr-defined]
+        robots: list[RecordingRobot] = []
+
+        def create(slot: str, slot_config: Any, context: registry.AdapterContext) -> Any:
+            if slot == "body":
+                return self.body
+            if slot == "joystick":
+                return self.joystick
+            fake = registry.create(slot, slot_config, context)
+            assert isinstance(fake, FakeRobot)
+            robots.append(RecordingRobot(fake, lambda: self.pipeline.supervisor.status))
+            return robots[-1]
+
+        self.daemon = Daemon(self.config, self.clock, create_adapter=create)
+        pipeline = self.daemon.pipeline
+        self.pipeline = pipeline
+        (self.robot,) = robots
+        self.fake = self.robot.robot
         self.armed_once = False
         pipeline.on_command.append(self._command_done)
 

@@ -37,6 +37,8 @@ from daemon.config.models import Config
 from daemon.runtime import Daemon
 from protocol.state import SourceMessage, SourcesMessage, StateMessage, TargetMessage
 
+pytestmark = pytest.mark.slow  # simulated trials, seed against seed
+
 TICK_S = 0.005
 PIVOT_TO_MARKER_M = 0.35  # apps.participant.thorax.PIVOT_BELOW_MARKER_M: the lever of a lean
 
