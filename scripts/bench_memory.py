@@ -37,7 +37,6 @@ import numpy as np
 
 from daemon.clock import Clock, MonotonicClock, SimulatedClock
 from daemon.config import Config, load_config, parse_config
-from daemon.loop import LATENESS_WINDOW, LoopStats
 from daemon.runtime import Daemon
 
 _PAGE_BYTES = os.sysconf("SC_PAGE_SIZE")
@@ -105,30 +104,17 @@ def _runner() -> Any:
     return uvloop.run  # what `bodylink run` uses
 
 
-def run_daemon(
-    config: Config, clock: Clock, sampler: RssSampler, duration_s: float, commit_window: bool = False
-) -> dict[str, Any]:
+def run_daemon(config: Config, clock: Clock, sampler: RssSampler, duration_s: float) -> dict[str, Any]:
     """Run the daemon for ``duration_s`` of daemon time with ``sampler`` on every tick.
 
-    ``commit_window``: LoopStats' lateness window written once before the first tick, so that its
-    pages are resident from the start (a fixed cost, not growth): what is left is everything else.
+    (LoopStats' lateness window is written through when it is made, so it is resident from the start:
+    a fixed cost, not growth; before that its lazily committed pages grew the RSS while it filled.)
     """
     with Daemon(config, clock) as daemon:
-        if commit_window:
-            daemon.stats = LoopStats(_lateness_s=np.full(LATENESS_WINDOW, 0.0))
         sampler.start_s = clock.now()
         _runner()(daemon.run(duration_s, on_tick=sampler))
         sampler.sample_at_end(clock.now())
-        ticks = daemon.stats.ticks
-        # LoopStats' lateness window is zeros (lazily committed pages): RSS grows as it fills.
-        window_mb = (
-            0.0 if commit_window else min(ticks, LATENESS_WINDOW) * np.dtype(np.float64).itemsize / _MB
-        )
-        return {
-            "ticks": ticks,
-            "missed_ticks": daemon.stats.missed_ticks,
-            "lateness_window_filled_mb": round(window_mb, 2),
-        }
+        return {"ticks": daemon.stats.ticks, "missed_ticks": daemon.stats.missed_ticks}
 
 
 def summarise(sampler: RssSampler, minutes: float) -> dict[str, Any]:
@@ -181,11 +167,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trace", action="store_true", help="tracemalloc: the top growing sites")
     parser.add_argument("--top", type=int, default=15, help="allocation sites listed with --trace")
     parser.add_argument("--no-zenoh", action="store_true", help="zenoh.enabled false (isolates Zenoh)")
-    parser.add_argument(
-        "--commit-lateness-window",
-        action="store_true",
-        help="LoopStats' lateness window resident from the start: isolates the rest of the growth",
-    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
     config = bench_config(args.config, args.rate_hz, zenoh=not args.no_zenoh)
@@ -197,9 +178,8 @@ def main(argv: list[str] | None = None) -> int:
         "clock": "sim" if args.sim else "real",
         "rate_hz": config.loop.rate_hz,
         "zenoh": config.zenoh.enabled,
-        "lateness_window_committed_at_start": args.commit_lateness_window,
     }
-    results.update(run_daemon(config, clock, sampler, args.minutes * 60.0, args.commit_lateness_window))
+    results.update(run_daemon(config, clock, sampler, args.minutes * 60.0))
     results.update(summarise(sampler, args.minutes))
     top_lines: list[str] = []
     if args.trace:
