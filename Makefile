@@ -45,6 +45,7 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench_loop.py --json
 	$(BIN)/python scripts/bench_stop.py --json
 	$(BIN)/python scripts/bench_replay.py --json
+	$(BIN)/python scripts/bench_memory.py --minutes 10 --json  # the RSS and its hourly growth; --minutes 60 for the hour
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
