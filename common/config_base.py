@@ -32,7 +32,17 @@ class TransformConfig(StrictModel):
 
     @model_validator(mode="after")
     def _quaternion_is_unit(self) -> TransformConfig:
-        norm = math.sqrt(sum(value * value for value in self.quat_xyzw))
-        if abs(norm - 1.0) > 1e-3:
-            raise ValueError(f"quat_xyzw {list(self.quat_xyzw)} has norm {norm:.6f}, expected 1")
+        check_configured_quaternion(self.quat_xyzw)
         return self
+
+
+CONFIG_QUAT_NORM_TOLERANCE = 1e-3
+"""A configured rotation (a registration, a base pose) is typed by a person: a norm further than this
+from 1 is a typo, refused rather than normalised into some other rotation."""
+
+
+def check_configured_quaternion(quat_xyzw: tuple[float, float, float, float]) -> None:
+    """Raise ``ValueError`` for a configured quaternion off unit norm by more than the tolerance."""
+    norm = math.sqrt(sum(value * value for value in quat_xyzw))
+    if not abs(norm - 1.0) <= CONFIG_QUAT_NORM_TOLERANCE:
+        raise ValueError(f"quat_xyzw {list(quat_xyzw)} has norm {norm:.6f}; a rotation quaternion has norm 1")

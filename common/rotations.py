@@ -34,6 +34,22 @@ def as_vec3(values: object) -> Vec3:
     return array
 
 
+QUAT_NORM_LIMIT = 0.1
+"""The furthest a live pose's quaternion norm may be from 1 and still be a rotation read with noise.
+
+One rule for every pose source: beyond this limit a decoded message or a device pose is not a
+rotation at all and is dropped where it is decoded (``not_unit``); within it, the quaternion travels
+on with its norm, and the body guard judges it by ``safety.quat_norm_tolerance`` (at most this
+limit), then normalises it. Configured transforms have their own, tighter rule (a typo):
+``common.config_base.CONFIG_QUAT_NORM_TOLERANCE``."""
+
+
+def quat_norm_error(quat_xyzw: object) -> float:
+    """``| |q| - 1 |`` of a quaternion (NaN for a non-finite one)."""
+    q = np.asarray(quat_xyzw, dtype=np.float64).reshape(-1)
+    return abs(math.sqrt(q.dot(q)) - 1.0)
+
+
 def quat_normalized(quat_xyzw: object) -> Quat:
     """Return the unit quaternion along ``quat_xyzw``; raise ``ValueError`` on a zero or non-finite one."""
     q = np.asarray(quat_xyzw, dtype=np.float64).reshape(-1)

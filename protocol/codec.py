@@ -30,11 +30,13 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError
 from pydantic_core import ErrorDetails, PydanticCustomError
 
 from common.errors import BodylinkError
+from common.rotations import QUAT_NORM_LIMIT
 
 MAX_PAYLOAD_BYTES = 64 * 1024
 """Larger payloads are rejected before parsing: a pose or sample message is about 200 bytes."""
-QUAT_NORM_TOLERANCE = 0.01
-"""A quaternion whose norm is further than this from 1 is rejected, not normalised: it is corrupt."""
+QUAT_NORM_TOLERANCE = QUAT_NORM_LIMIT
+"""A quaternion whose norm is further than this from 1 is not a rotation: the message is dropped
+(``not_unit``). Nearer, the body guard judges it by the configured tolerance (``common.rotations``)."""
 POSITION_LIMIT_M = 1000.0
 """Largest accepted coordinate [m]: no tracked body or headset in a lab is further from the origin."""
 

@@ -24,8 +24,10 @@ from adapters.hololens.subscriber import HoloLensBodySource, create
 from adapters.registry import AdapterContext
 from apps.fake_headset import FakeHeadset, zenoh_config
 from common.config_base import TransformConfig
-from common.rotations import quat_to_matrix
+from common.rotations import QUAT_NORM_LIMIT, quat_to_matrix
 from daemon.clock import SimulatedClock
+from daemon.config.safety import AgeLimits, SafetyConfig
+from daemon.sense.body_guard import BodySampleGuard
 from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.headset import (
     HeadsetCodecError,
@@ -192,15 +194,30 @@ def offline(clock: SimulatedClock) -> HoloLensBodySource:
     return HoloLensBodySource(HoloLensConfig(), AdapterContext(now_s=clock.now))
 
 
-def test_nearly_unit_quaternion_is_normalised_and_a_bad_one_rejected(offline: HoloLensBodySource) -> None:
+def test_the_headset_quaternion_is_judged_by_the_rule_every_source_goes_through(
+    offline: HoloLensBodySource,
+) -> None:
+    """The adapter drops only what is no rotation at all (beyond QUAT_NORM_LIMIT, ``not_unit``) and hands
+    the rest on with its norm; the body guard, the one judge of every pose source, takes a nearly unit
+    quaternion (normalised) and rejects one beyond ``safety.quat_norm_tolerance``."""
     near = json.dumps(valid_payload(quat_xyzw=[0.0, 0.0, 0.0, 1.005])).encode()
-    far = json.dumps(valid_payload(quat_xyzw=[0.0, 0.0, 0.0, 1.02])).encode()
+    off = json.dumps(valid_payload(quat_xyzw=[0.0, 0.0, 0.0, 1.02])).encode()
+    far = json.dumps(valid_payload(quat_xyzw=[0.0, 0.0, 0.0, 1.0 + 2 * QUAT_NORM_LIMIT])).encode()
+    guard = BodySampleGuard(SafetyConfig(reacquire_frames=1), AgeLimits())
     assert offline.handle_payload(near, 1.0)
     sample = offline.latest(1.0)
     assert sample is not None
-    assert_allclose(np.linalg.norm(sample.quat_xyzw), 1.0, atol=1e-12)
+    assert_allclose(np.linalg.norm(sample.quat_xyzw), 1.005, atol=1e-12)  # the headset's own norm
+    accepted = guard.update(sample, 1.0)
+    assert accepted.sample is not None
+    assert_allclose(np.linalg.norm(accepted.sample.quat_xyzw), 1.0, atol=1e-12)
+    assert offline.handle_payload(off, 1.01)
+    sample = offline.latest(1.01)
+    assert sample is not None
+    assert guard.update(sample, 1.01).last_rejection == "quat_norm"
     assert not offline.handle_payload(far, 2.0)
-    assert offline.dropped == 1 and offline.received == 1
+    assert offline.dropped == 1 and offline.received == 2
+    assert offline.last_drop_reason is not None and offline.last_drop_reason.startswith("not_unit")
 
 
 def test_anchor_id_change_and_messages_without_world_info(offline: HoloLensBodySource) -> None:

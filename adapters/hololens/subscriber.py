@@ -22,6 +22,7 @@ then ``health()`` never uses a post-jump sample without also seeing the flag.
 
 from __future__ import annotations
 
+import math
 import threading
 from typing import Any
 
@@ -207,7 +208,9 @@ class HoloLensBodySource:
             self._headset_world_in_world,
             self._tracked_frame_in_head,
         )
-        quat_xyzw = pose_in_world.quat_xyzw
+        # Composed as rotations, the pose's quaternion is unit; the sample keeps the headset's own norm,
+        # so the body guard judges it by the one rule every pose source goes through.
+        quat_xyzw = pose_in_world.quat_xyzw * math.sqrt(sum(value * value for value in message.quat_xyzw))
         if not (np.all(np.isfinite(pose_in_world.position)) and np.all(np.isfinite(quat_xyzw))):
             self._drops.drop(DropKind.NON_FINITE.value, "the pose is not finite once registered into W")
             return False

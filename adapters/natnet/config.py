@@ -7,12 +7,11 @@ Imports only pydantic (and the standard library), so that ``daemon.config.models
 from __future__ import annotations
 
 import ipaddress
-import math
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from common.config_base import StrictModel
+from common.config_base import StrictModel, check_configured_quaternion
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
@@ -46,10 +45,7 @@ class MotiveRegistrationConfig(StrictModel):
     @field_validator("quat_xyzw")
     @classmethod
     def _unit_quaternion(cls, quat: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
-        # A typo should fail here, not be normalised into some other rotation.
-        norm = math.sqrt(sum(value * value for value in quat))
-        if abs(norm - 1.0) > 1e-3:
-            raise ValueError(f"{list(quat)} has norm {norm:.6f}; a rotation quaternion has norm 1")
+        check_configured_quaternion(quat)  # a typo fails here, not normalised into another rotation
         return quat
 
 

@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.rotations import Mat3, Quat, Vec3, quat_multiply, quat_normalized, quat_to_matrix
+from common.rotations import QUAT_NORM_LIMIT, Mat3, Quat, Vec3, quat_multiply, quat_normalized, quat_to_matrix
 
 #: C: Motive's Y-up axes expressed in the Z-up frame (columns: Motive's x, y, z in Z-up axes).
 ROTATION_YUP_TO_ZUP: Mat3 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 #: A pose stream's quaternion may be off unit length by f32 rounding; further off is corrupt.
-UNIT_QUAT_TOLERANCE = 1e-3
+UNIT_QUAT_TOLERANCE = QUAT_NORM_LIMIT  # the one rule for live poses (common.rotations)
 
 
 def position_yup_to_zup(position_yup_m: object) -> Vec3:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pydantic import Field, model_validator
 
 from common.config_base import StrictModel
+from common.rotations import QUAT_NORM_LIMIT
 
 Vector3 = tuple[float, float, float]
 
@@ -106,7 +107,10 @@ class SafetyConfig(StrictModel):
         0.5, gt=0.0, le=5.0, description="longest wait for a best-effort robot stop after a fault [s]"
     )
     quat_norm_tolerance: float = Field(
-        0.01, gt=0.0, le=0.1, description="reject a quaternion whose norm is further than this from 1"
+        0.01,
+        gt=0.0,
+        le=QUAT_NORM_LIMIT,
+        description="reject a body pose whose quaternion norm is further than this from 1 (every source)",
     )
     jump_position_m: float = Field(
         0.05,
