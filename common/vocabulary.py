@@ -2,7 +2,8 @@
 
 They are ``Literal`` string types, so a value is its own wire form (``protocol.state`` carries them as
 they are) and a misspelling is a type error. The reasons a tick reports (why it stopped, what limited
-it) are in ``common.reasons``.
+it) are strings named where they arise, one word for one idea (``daemon.sense.input_frame``,
+``daemon.decide.gate``, ``daemon.limit``).
 """
 
 from __future__ import annotations

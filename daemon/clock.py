@@ -49,7 +49,7 @@ class MonotonicClock:
         precise_wake: use the timerfd where available.
     """
 
-    def __init__(self, spin_s: float = 0.0005, precise_wake: bool = True) -> None:
+    def __init__(self, spin_s: float = 0.0001, precise_wake: bool = True) -> None:
         if spin_s < 0.0:
             raise ValueError("spin_s must be >= 0")
         self.spin_s = spin_s

@@ -14,14 +14,15 @@ before it (``daemon.stages``), and each has one package:
 4. **limit** (``daemon.limit``): the output limiter, always, last: speed, acceleration, joint limits,
    singularity, workspace; a controlled stop is its ramp to zero, aimed at an input's zero deadline
    when one is near -> ``Output``;
-5. **act and report** (``daemon.report``): send to the robot adapter (a finished stop ends with explicit
-   zero speeds and ``stop()``), update the task (``daemon.task``), and hand the state message to every
-   display (Zenoh, recorder, participant).
+5. **act and report**: send to the robot adapter (a finished stop ends with explicit zero speeds and
+   ``stop()``), update the task (``daemon.task``), build the state (``daemon.report.state_message``) and
+   hand it to every display (Zenoh, recorder, participant).
 
 Everything a tick reads from outside comes through four doors, each observable, so that a recording
 holds all of it and a replay can stand in for it: the input seam (``inputs``), the robot adapter,
 the command queue, and the reports of other threads (faults, stalls, stops), drained at the start of
-the tick (:attr:`ControlPipeline.on_reports`).
+the decide stage, after the inputs and the feedback are read (observed through
+:attr:`ControlPipeline.on_reports`).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The typed values one tick passes forward, stage to stage: sense -> decide -> control -> limit -> act.
+"""The typed values one tick passes forward: sense -> decide -> control -> limit -> act and report.
 
 Each stage of :meth:`daemon.pipeline.ControlPipeline.step` takes the values of the stages before it and
 returns its own; none reaches back into an earlier stage's state. All poses are in the world frame W.
@@ -24,8 +24,10 @@ class Sensed:
         now_s: the tick's daemon time [s].
         dt_s: time since the previous tick, clamped to [0, loop.max_dt_s] [s].
         frame: the inputs (body, joystick, buttons) through their guards.
-        feedback: the arm's last good joint reading.
-        robot_issue: why the reading cannot be trusted (``robot_error:...``, stale, non-finite), or None.
+        feedback: the arm's last finite joint reading (stale or faulted included; the model's start pose
+            until the first).
+        robot_issue: why the reading cannot be trusted (``robot_error:...``, ``robot_fault:...``,
+            ``robot_feedback_stale``, ``robot_feedback_non_finite``, ``robot_feedback_missing``), or None.
         effector_pose_in_world: the effector's pose from the joints [m].
         jacobian_in_world: its 6 x n Jacobian (linear rows, then angular) in W.
     """
@@ -47,7 +49,8 @@ class Decision:
         status_before: the status the tick started in.
         status: the status the command is made for (``armed`` runs the control law).
         reasons: what the inputs and the stall check report this tick (status codes).
-        stop_time_left_s: while stopping, time to the nearest input's zero deadline [s], else None.
+        stop_time_left_s: while stopping, time to the nearest zero deadline of an input the mode uses [s];
+            None when not stopping or when no input has a deadline.
     """
 
     status_before: Status

@@ -20,8 +20,8 @@ run, each beside its anchor):
 - ``replay_speedup`` (``scripts/bench_replay.py``'s functions) and ``sim_session_speedup``: a short
   study session (one dual trial) on the simulated clock, simulated seconds per wall second.
 
-    python scripts/bench_loop.py --json           # one JSON object on stdout
-    python scripts/bench_loop.py --quick --json   # shorter runs (make bench)
+    python scripts/bench_loop.py --json           # one JSON object on stdout (make bench)
+    python scripts/bench_loop.py --quick --json   # shorter runs
     python scripts/bench_loop.py --seconds 20     # longer real-time runs, human-readable
 """
 
@@ -147,7 +147,7 @@ async def _plain_sleep_loop(rate_hz: float, seconds: float) -> tuple[np.ndarray,
 @contextlib.contextmanager
 def _scheduling(fifo_priority: int | None) -> Iterator[str]:
     """SCHED_FIFO at ``fifo_priority`` for the block (needs CAP_SYS_NICE), as the service file's
-    commented CPUSchedulingPolicy=fifo would give the daemon; None: the scheduling as it is."""
+    CPUSchedulingPolicy=fifo (priority 20) gives the daemon; None: the scheduling as it is."""
     if fifo_priority is None:
         yield "fifo" if os.sched_getscheduler(0) == os.SCHED_FIFO else "other"
         return

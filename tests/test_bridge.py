@@ -1,6 +1,6 @@
 """Bridge mode: the sample codec, the daemon-side sources, the forwarder, and a bridge process end to end.
 
-The end-to-end test is the real use: a fake Motive (in this process) -> ``python -m adapters.bridge
+The end-to-end test is the real use: a fake Motive (in this process) -> ``python -m apps.bridge
 body`` (its own process, the NatNet adapter) -> Zenoh over tcp/127.0.0.1 -> the daemon-side
 ``zenoh`` body source (this process, on a session of the test). Peer mode, no scouting; network
 waits poll with a short bounded timeout.

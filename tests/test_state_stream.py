@@ -171,7 +171,7 @@ def all_runs(body_run: StreamRun, joystick_run: StreamRun, dual_run: StreamRun) 
 def rotation_of(quat_xyzw: tuple[float, float, float, float]) -> np.ndarray:
     """R_W->H of a quaternion (x, y, z, w), built column by column as the rotated basis vectors.
 
-    Written independently of ``daemon.geometry`` so the test does not share its code under test:
+    Written independently of ``common.rotations`` so the test does not share its code under test:
     ``q v q*`` as ``v + 2w (u x v) + 2 u x (u x v)``.
     """
     q = np.array(quat_xyzw) / np.linalg.norm(quat_xyzw)

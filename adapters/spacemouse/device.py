@@ -33,7 +33,7 @@ buttons after the next button report; meanwhile a new button state is published 
 trusted deflection and its own old stamp (so a stop press still works while the value ages), and
 health says ``"overrun"`` while the untrusted value is not at rest.
 
-Rest: :func:`daemon.sense.joystick_guard.at_rest` with the mapping's deadband, the guard's own rule:
+Rest: :func:`adapters.joystick_mapping.at_rest` with the mapping's deadband, the guard's own rule:
 a value inside the deadband that stops being refreshed is rest, not ``"stuck"``.
 
 Unplug: on Linux hidraw, ``hid_read`` returns -1 once the device is gone, ``easyhid`` raises

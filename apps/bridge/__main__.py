@@ -1,4 +1,4 @@
-"""``python -m adapters.bridge body|joystick [--config PATH] [--name NAME] [--rate-hz HZ]``.
+"""``python -m apps.bridge body|joystick [--config PATH] [--name NAME] [--rate-hz HZ]``.
 
 The same as ``bodylink bridge``, without the rest of the command line (tests run it as a process).
 SIGINT and SIGTERM stop it cleanly. Exit status as :func:`apps.bridge.publisher.run_bridge`.
@@ -18,7 +18,7 @@ from daemon.config import ConfigError, load_config
 def main(argv: list[str] | None = None) -> int:
     """Parse the arguments, install the stop signals, run the bridge; returns the exit status."""
     parser = argparse.ArgumentParser(
-        prog="python -m adapters.bridge", description="publish a local input adapter's samples on Zenoh"
+        prog="python -m apps.bridge", description="publish a local input adapter's samples on Zenoh"
     )
     parser.add_argument("slot", choices=SLOTS, help="which input of the config to bridge")
     parser.add_argument("--config", help="YAML config (inputs.<slot> and zenoh are used)")

@@ -70,7 +70,7 @@ class ButtonsConfig(StrictModel):
 
 
 class SafetyConfig(StrictModel):
-    """The safety layer (see daemon/safety). Defaults follow the project's safety catalogue."""
+    """The safety layer (daemon.sense, daemon.decide, daemon.limit); defaults follow the safety catalogue."""
 
     joint_acceleration_limit_rad_s2: float = Field(
         1.0, gt=0.0, le=10.0, description="largest change of any joint speed command while armed [rad/s^2]"

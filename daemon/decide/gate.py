@@ -7,7 +7,7 @@
   older than its ``zero_s``: the ramp of the controlled stop is cut short).
 - :func:`aged_inputs`: the inputs whose age decides that cut, with their ages (the stop profile aims
   its ramp at the same deadlines).
-- :func:`robot_problem`: a robot fault, stale or non-finite feedback.
+- :func:`robot_problem`: a robot fault, missing, stale or non-finite feedback.
 
 Which inputs matter depends on the mode: joystick mode does not need the body, body mode does not
 need the joystick (but arming still wants it at rest, so a hand resting on it cannot start a
@@ -41,7 +41,8 @@ def _body_reason(frame: InputFrame) -> str:
 
 
 def robot_problem(feedback: JointFeedback | None, now_s: float, timeout_s: float) -> str | None:
-    """``robot_fault:<text>``, ``robot_feedback_stale`` or ``robot_feedback_non_finite``; None if fine."""
+    """``robot_feedback_missing``, ``robot_fault:<text>``, ``robot_feedback_non_finite`` or
+    ``robot_feedback_stale``; None if fine."""
     if feedback is None:
         return "robot_feedback_missing"
     if feedback.fault is not None:
