@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -42,6 +41,7 @@ from daemon.config.models import Config
 from daemon.control.link_controller import LinkController
 from daemon.control.robot_model import RobotModel
 from daemon.decide.gate import arm_problems, input_cut_reason, input_stop_reason, robot_problem
+from daemon.decide.reports import ButtonPresses, ReportInbox
 from daemon.decide.supervisor import SafetySupervisor
 from daemon.limit.output_limiter import OutputLimits, limit_command, ramp_down
 from daemon.limit.stop_profile import time_to_zero_deadline_s
@@ -102,13 +102,13 @@ class ControlPipeline:
         self._previous_command = np.zeros(model.joint_count)
         self._feedback: JointFeedback | None = None
         self._robot_failed = False
-        self._reports: deque[Report] = deque()
+        self._inbox = ReportInbox()
         self._now_s = 0.0
         self._frame: InputFrame | None = None
         self._robot_issue: str | None = None
         self._stalled_this_tick = False
         self.stop_cuts = 0  # stops whose ramp could not reach zero by an input's zero deadline
-        self._buttons_before: tuple[bool, ...] = ()
+        self._presses = ButtonPresses()
         self._stop_button = config.safety.buttons.stop is not None
         self._safety_buttons = [(name, getattr(config.safety.buttons, name)) for name in _BUTTON_COMMANDS]
         # The last finite effector position: what the display shows if the kinematics ever fail.
@@ -167,22 +167,22 @@ class ControlPipeline:
     def report_fault(self, reason: str, immediate: bool) -> None:
         """Register a fault found outside the step (a dying background task, the watchdog). Safe
         from any thread: it is applied at the start of the next tick."""
-        self._reports.append(("fault", reason, immediate, 0.0))
+        self._inbox.fault(reason, immediate)
 
     def report_stop(self, reason: str) -> None:
         """Ask for a controlled stop at the start of the next tick, if armed then (the end of a run,
         a shutdown). Safe from any thread."""
-        self._reports.append(("stop", reason, False, 0.0))
+        self._inbox.stop(reason)
 
     def report_stall(self, stall_s: float) -> None:
         """The loop watchdog found no tick for ``stall_s`` [s]. Safe from any thread: the supervisor
         decides at the start of the next tick what it means (:meth:`SafetySupervisor.loop_stalled`),
         and that tick arms no one (its inputs may have been read before the stall)."""
-        self._reports.append(("stall", "", False, stall_s))
+        self._inbox.stall(stall_s)
 
     def report_stall_end(self, stall_s: float) -> None:
         """The loop ticks again after a reported stall, which lasted ``stall_s`` [s] in all."""
-        self._reports.append(("stall_end", "", False, stall_s))
+        self._inbox.stall_end(stall_s)
 
     def step(self, now_s: float) -> StateMessage:
         """Run one control tick at daemon time ``now_s`` [s] and return the state message.
@@ -382,24 +382,7 @@ class ControlPipeline:
 
     # Safety state -----------------------------------------------------------------------------
     def _apply_faults(self, now_s: float, robot_issue: str | None) -> None:
-        self._stalled_this_tick = False
-        reports: list[Report] = []
-        while self._reports:
-            reports.append(self._reports.popleft())
-        # Stalls first, then their ends, then faults and stops, each in arrival order (as the three
-        # queues this replaced did): a stall that ended in the tick it was found still counts.
-        for kind, _, _, stall_s in reports:
-            if kind == "stall":
-                self.supervisor.loop_stalled(stall_s, now_s)
-                self._stalled_this_tick = True
-        for kind, _, _, stall_s in reports:
-            if kind == "stall_end":
-                self.supervisor.stall_ended(stall_s)
-        for kind, reason, immediate, _ in reports:
-            if kind == "fault":
-                self.supervisor.fault(reason, now_s, immediate)
-            elif kind == "stop" and self.supervisor.status == "armed":
-                self.supervisor.stop(reason, now_s)
+        reports, self._stalled_this_tick = self._inbox.apply(self.supervisor, now_s)
         if reports:
             for observer in self.on_reports:
                 observer(reports, now_s)
@@ -410,15 +393,10 @@ class ControlPipeline:
         self, now_s: float, frame: InputFrame, robot_issue: str | None, effector_pose: RigidPose
     ) -> None:
         requests = self.commands.drain()
-        pressed = frame.buttons
         # The safety buttons, then the task's (a session's gain or next button), in that order.
-        for name, index in [*self._safety_buttons, *self.task.buttons.items()]:
-            if index is None or index >= len(pressed) or not pressed[index]:
-                continue
-            if index < len(self._buttons_before) and self._buttons_before[index]:
-                continue  # held, not a new press
+        bindings = [*self._safety_buttons, *self.task.buttons.items()]
+        for name in self._presses.new(frame.buttons, bindings):
             requests.append(CommandRequest(name, None, "button"))
-        self._buttons_before = pressed
         for request in requests:
             reason = self._execute(request, now_s, frame, robot_issue, effector_pose)
             reply = CommandReply(reason is None, self.supervisor.status, reason)
