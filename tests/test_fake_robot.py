@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from numpy.testing import assert_allclose
 
-from adapters.base import AdapterInitError, RobotAdapter, RobotDescription
+from adapters.base import AdapterInitError, AdapterOperationError, RobotAdapter, RobotDescription
 from adapters.loopback.config import FakeRobotConfig
 from adapters.loopback.fake_robot import FakeRobot, create
 from adapters.registry import AdapterContext
@@ -282,9 +282,21 @@ def test_polling_does_not_matter_at_a_joint_limit_with_lag() -> None:
 
 def test_command_shape_is_checked() -> None:
     robot = FakeRobot(WIDE, 0.0, 0.0)
-    with pytest.raises(ValueError, match="expected 3 joint velocities"):
+    with pytest.raises(AdapterOperationError, match="expected 3 joint velocities"):
         robot.send_joint_velocities(np.zeros(2), 0.0)
     assert robot.commands_received == 0
+
+
+def test_a_non_finite_command_is_refused_and_the_arm_stopped_as_kortex_does() -> None:
+    robot = FakeRobot(WIDE, 0.0, 0.0)
+    robot.send_joint_velocities(np.array([0.1, 0.0, 0.0]), 0.0)
+    moving = robot.read_feedback(0.1)
+    with pytest.raises(AdapterOperationError, match="non-finite"):
+        robot.send_joint_velocities(np.array([np.nan, 0.0, 0.0]), 0.1)
+    assert not robot.active_command_rad_s.any()
+    still = robot.read_feedback(0.3)
+    assert np.isfinite(still.positions_rad).all()
+    assert_allclose(still.positions_rad, moving.positions_rad, atol=1e-12)
 
 
 def test_factory_starts_at_the_daemon_clock_and_needs_the_model() -> None:

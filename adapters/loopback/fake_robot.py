@@ -135,8 +135,17 @@ class FakeRobot:
 
     def send_joint_velocities(self, velocities_rad_s: FloatArray, now_s: float) -> None:
         command = np.asarray(velocities_rad_s, dtype=np.float64)
+        problem = None
         if command.shape != (self._joint_count,):
-            raise ValueError(f"expected {self._joint_count} joint velocities, got {command.shape}")
+            problem = f"expected {self._joint_count} joint velocities, got {command.shape}"
+        elif not np.isfinite(command).all():
+            problem = f"non-finite joint velocities {command.tolist()}"
+        if problem is not None:
+            # As the Kortex adapter does: nothing of it reaches the joints, and the arm stops.
+            with self._lock:
+                self._advance(now_s)
+                self._halt()
+            raise AdapterOperationError("fake", f"{problem}: the arm was stopped instead")
         with self._lock:
             self._raise_if_failing("send")
             self._advance(now_s)

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from adapters import registry
-from adapters.base import AdapterError
+from adapters.base import AdapterError, AdapterOperationError
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
 from adapters.kinova.config import KortexRobotConfig
 from adapters.kinova.kortex_robot import KortexRobot
@@ -399,9 +399,7 @@ class RobotRig:
 class FakeRobotRig(RobotRig):
     """The loopback arm, built through the registry."""
 
-    # Found by the contract: the fake refuses a wrongly sized command with a ValueError, not an
-    # AdapterError (the daemon catches every exception from a send, so it still faults and stops).
-    wrong_length_error = ValueError
+    wrong_length_error = AdapterOperationError
 
     def __init__(self) -> None:
         super().__init__()
