@@ -227,13 +227,13 @@ class ControlPipeline:
                 self.supervisor.stop(stop_reason, now_s)
         reasons = (*frame.reasons, "loop_stalled") if self._stalled_this_tick else tuple(frame.reasons)
         status = self.supervisor.status
-        inputs = self.config.inputs
-        stop_time_left_s = (
-            time_to_zero_deadline_s(self.mode, frame, inputs.body_age_limits, inputs.joystick_age_limits)
-            if status == "stopping"
-            else None
-        )
-        return Decision(status_before, status, reasons, stop_time_left_s)
+        stop_time_left_s = cut_reason = None
+        if status == "stopping":
+            # Both read the inputs' ages against their deadlines: the ramp's aim and its last resort.
+            body, joystick = self.config.inputs.body_age_limits, self.config.inputs.joystick_age_limits
+            stop_time_left_s = time_to_zero_deadline_s(self.mode, frame, body, joystick)
+            cut_reason = input_cut_reason(self.mode, frame, body, joystick)
+        return Decision(status_before, status, reasons, stop_time_left_s, cut_reason)
 
     # 3. Control: the paper's law and the servo, while armed ---------------------------------------
     def _control(self, sensed: Sensed, decision: Decision) -> Control:
@@ -279,10 +279,7 @@ class ControlPipeline:
         if status in ("disarmed", "fault"):
             command = np.zeros(self.model.joint_count)
         elif status == "stopping":
-            inputs = self.config.inputs
-            cut = input_cut_reason(
-                self.mode, sensed.frame, inputs.body_age_limits, inputs.joystick_age_limits
-            )
+            cut = decision.cut_reason
             if cut is not None and command.any():
                 # The last resort: the ramp could not reach zero by the deadline within its bound.
                 self.stop_cuts += 1

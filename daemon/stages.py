@@ -51,12 +51,15 @@ class Decision:
         reasons: what the inputs and the stall check report this tick (status codes).
         stop_time_left_s: while stopping, time to the nearest zero deadline of an input the mode uses [s];
             None when not stopping or when no input has a deadline.
+        cut_reason: while stopping, the input past its zero deadline (the command must be exactly zero
+            now, ramp or not), else None.
     """
 
     status_before: Status
     status: Status
     reasons: tuple[str, ...]
     stop_time_left_s: float | None
+    cut_reason: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
