@@ -102,7 +102,7 @@ class ControlPipeline:
         self._previous_command = np.zeros(model.joint_count)
         self._feedback: JointFeedback | None = None
         self._robot_failed = False
-        self._inbox = ReportInbox()
+        self.inbox = ReportInbox()  # reports of other threads, applied at the next tick's decide stage
         self._now_s = 0.0
         self._frame: InputFrame | None = None
         self._robot_issue: str | None = None
@@ -167,22 +167,22 @@ class ControlPipeline:
     def report_fault(self, reason: str, immediate: bool) -> None:
         """Register a fault found outside the step (a dying background task, the watchdog). Safe
         from any thread: it is applied at the start of the next tick."""
-        self._inbox.fault(reason, immediate)
+        self.inbox.fault(reason, immediate)
 
     def report_stop(self, reason: str) -> None:
         """Ask for a controlled stop at the start of the next tick, if armed then (the end of a run,
         a shutdown). Safe from any thread."""
-        self._inbox.stop(reason)
+        self.inbox.stop(reason)
 
     def report_stall(self, stall_s: float) -> None:
         """The loop watchdog found no tick for ``stall_s`` [s]. Safe from any thread: the supervisor
         decides at the start of the next tick what it means (:meth:`SafetySupervisor.loop_stalled`),
         and that tick arms no one (its inputs may have been read before the stall)."""
-        self._inbox.stall(stall_s)
+        self.inbox.stall(stall_s)
 
     def report_stall_end(self, stall_s: float) -> None:
         """The loop ticks again after a reported stall, which lasted ``stall_s`` [s] in all."""
-        self._inbox.stall_end(stall_s)
+        self.inbox.stall_end(stall_s)
 
     def step(self, now_s: float) -> StateMessage:
         """Run one control tick at daemon time ``now_s`` [s] and return the state message.
@@ -379,7 +379,7 @@ class ControlPipeline:
 
     # Safety state -----------------------------------------------------------------------------
     def _apply_faults(self, now_s: float, robot_issue: str | None) -> None:
-        reports, self._stalled_this_tick = self._inbox.apply(self.supervisor, now_s)
+        reports, self._stalled_this_tick = self.inbox.apply(self.supervisor, now_s)
         if reports:
             for observer in self.on_reports:
                 observer(reports, now_s)

@@ -102,7 +102,7 @@ def test_a_long_loopback_run_keeps_every_per_tick_structure_bounded() -> None:
             daemon.tick(clock.now())
             longest_seen = max(longest_seen, len(operator._seen))
             longest_pending = max(longest_pending, len(robot._pending))
-            assert not daemon.pipeline._reports  # drained by every tick
+            assert len(daemon.pipeline.inbox) == 0  # drained by every tick
         assert daemon.pipeline.status == "armed"  # the run did move the arm
         assert daemon.pipeline.tick == ticks
     # What the participant has seen is kept for the visual delay only, not for the whole run.

@@ -20,6 +20,10 @@ class ReportInbox:
     def __init__(self) -> None:
         self._queue: deque[Report] = deque()
 
+    def __len__(self) -> int:
+        """Reports waiting for the next tick."""
+        return len(self._queue)
+
     def fault(self, reason: str, immediate: bool) -> None:
         """A fault found outside the tick (a dying background task, a failed display)."""
         self._queue.append(("fault", reason, immediate, 0.0))
