@@ -79,7 +79,7 @@ def at_rest(deflection: FloatArray, deadband: float) -> bool:
         deflection: per-axis deflection [full scale].
         deadband: ``inputs.joystick_mapping.deadband`` [full scale].
     """
-    return bool(np.all(np.abs(deflection) <= deadband))
+    return values_at_rest(np.asarray(deflection, dtype=np.float64).tolist(), deadband)
 
 
 def values_at_rest(deflection: Iterable[float], deadband: float) -> bool:

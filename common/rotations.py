@@ -63,7 +63,7 @@ def quat_normalized(quat_xyzw: object) -> Quat:
 
 def quat_to_matrix(quat_xyzw: object) -> Mat3:
     """Rotation matrix of a quaternion (x, y, z, w); the quaternion is normalised first."""
-    x, y, z, w = quat_normalized(quat_xyzw)
+    x, y, z, w = quat_normalized(quat_xyzw).tolist()  # floats: the same IEEE products, cheaper
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

@@ -17,7 +17,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.rotations import QUAT_NORM_LIMIT, Mat3, Quat, Vec3, quat_multiply, quat_normalized, quat_to_matrix
+from common.rotations import (
+    QUAT_NORM_LIMIT,
+    Mat3,
+    Quat,
+    Vec3,
+    quat_multiply,
+    quat_norm_error,
+    quat_normalized,
+    quat_to_matrix,
+)
 
 #: C: Motive's Y-up axes expressed in the Z-up frame (columns: Motive's x, y, z in Z-up axes).
 ROTATION_YUP_TO_ZUP: Mat3 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -78,6 +87,6 @@ def motive_pose_in_world(
     quat = quat_yup_to_zup(quat_yup_xyzw)
     if not (np.all(np.isfinite(position)) and np.all(np.isfinite(quat))):
         raise ValueError("non-finite pose")
-    if abs(float(np.linalg.norm(quat)) - 1.0) > UNIT_QUAT_TOLERANCE:
+    if quat_norm_error(quat) > UNIT_QUAT_TOLERANCE:
         raise ValueError(f"quaternion {quat.tolist()} is not unit length")
     return registration.pose_in_world(position, quat)

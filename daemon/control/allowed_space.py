@@ -51,7 +51,8 @@ class Box:
 
     def contains(self, point_in_world: Vec3) -> bool:
         """True when the point is strictly inside (a point on a face is not inside)."""
-        return bool((point_in_world > self.min_m).all() and (point_in_world < self.max_m).all())
+        x, y, z = np.asarray(point_in_world, dtype=np.float64).tolist()
+        return self.holds(x, y, z)
 
     def holds(self, x: float, y: float, z: float) -> bool:
         """:meth:`contains` for a point given as floats."""

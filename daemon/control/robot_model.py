@@ -71,15 +71,9 @@ class RobotModel:
                 upper[i] = self._model.upperPositionLimit[idx]
         self.lower_limits_rad = lower
         self.upper_limits_rad = upper
-        self._circular_list = [bool(c) for c in self._circular]
-        self._linear_index = np.array(
-            [idx for idx, c in zip(self._idx_q, self._circular_list, strict=True) if not c], dtype=np.intp
-        )
-        self._linear_joints = np.array([not c for c in self._circular_list], dtype=bool)
-        self._cos_index = np.array(
-            [idx for idx, c in zip(self._idx_q, self._circular_list, strict=True) if c], dtype=np.intp
-        )
-        self._circular_joints = np.array(self._circular_list, dtype=bool)
+        idx_q = np.array(self._idx_q, dtype=np.intp)
+        self._linear_index = idx_q[~self._circular]  # q of a limited joint: its angle
+        self._cos_index = idx_q[self._circular]  # q of a continuous joint: (cos, sin) from here
         identity = base_in_world is None or (
             not np.any(base_in_world.position) and np.array_equal(base_in_world.rotation, np.eye(3))
         )
@@ -109,8 +103,8 @@ class RobotModel:
             raise ValueError(f"{self.name} has {self.joint_count} joints, got {angles.shape}")
         q = np.zeros(self._model.nq)
         # A continuous joint is (cos, sin) in Pinocchio's q; the others are their angle.
-        q[self._linear_index] = angles[self._linear_joints]
-        circular = angles[self._circular_joints]
+        q[self._linear_index] = angles[~self._circular]
+        circular = angles[self._circular]
         q[self._cos_index] = np.cos(circular)
         q[self._cos_index + 1] = np.sin(circular)
         return q

@@ -30,6 +30,7 @@ import numpy as np
 
 from adapters.base import PoseSample
 from common.arrays import FloatArray
+from common.rotations import norm
 from daemon.config.safety import AgeLimits, SafetyConfig
 from protocol.codec import POSITION_LIMIT_M
 
@@ -289,15 +290,15 @@ class BodySampleGuard:
         for value in position_floats:
             if not abs(value) <= POSITION_LIMIT_M:
                 raise SampleRejected("out_of_range")
-        if math.sqrt(position.dot(position)) > POSITION_LIMIT_M:
+        if norm(position) > POSITION_LIMIT_M:
             raise SampleRejected("out_of_range")
         for value in quat_floats:
             if not abs(value) <= _QUAT_COEFFICIENT_LIMIT:
                 raise SampleRejected("quat_norm")
-        norm = math.sqrt(quat.dot(quat))
-        if not abs(norm - 1.0) <= self._safety.quat_norm_tolerance:
+        quat_norm = norm(quat)
+        if not abs(quat_norm - 1.0) <= self._safety.quat_norm_tolerance:
             raise SampleRejected("quat_norm")
-        return PoseSample(frozen(position), quat / norm, receive_time_s, device_time_s, frame_number)
+        return PoseSample(frozen(position), quat / quat_norm, receive_time_s, device_time_s, frame_number)
 
     def _tracking(self, now_s: float) -> bool:
         if self._reference is None or not self._reference_usable:
@@ -310,7 +311,7 @@ class BodySampleGuard:
     def _within_jump(self, previous: PoseSample, new: PoseSample, elapsed_s: float) -> bool:
         allowed_m, allowed_deg = jump_allowance(self._safety, elapsed_s)
         offset = new.position_in_world - previous.position_in_world
-        distance_m = math.sqrt(offset.dot(offset))  # np.linalg.norm's own arithmetic, without its overhead
+        distance_m = norm(offset)
         cos_half = min(abs(float(new.quat_xyzw.dot(previous.quat_xyzw))), 1.0)  # q and -q alike
         angle_deg = math.degrees(2.0 * math.acos(cos_half))
         return distance_m <= allowed_m and angle_deg <= allowed_deg

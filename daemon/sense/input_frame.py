@@ -12,7 +12,6 @@ report stands is consumed unused, so the last *healthy* sample's age decides the
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -21,7 +20,7 @@ import numpy as np
 
 from adapters.base import BodyPoseSource, JoystickSource, PoseSample
 from adapters.joystick_mapping import JoystickMappingConfig, joystick_velocity_from_floats
-from common.rotations import RigidPose, Vec3
+from common.rotations import RigidPose, Vec3, quat_to_matrix
 from daemon.config.safety import AgeLimits, SafetyConfig
 from daemon.sense.input_guard import (
     BodyGuardResult,
@@ -175,20 +174,9 @@ class InputReader(Protocol):
 
 
 def _pose_of(sample: PoseSample) -> RigidPose:
-    """The sample's pose, read-only: ``RigidPose.from_position_quat``'s arithmetic to the bit (the
-    quaternion normalised by numpy's own norm and division, the matrix of
-    ``common.rotations.quat_to_matrix`` on the same doubles), without numpy scalars per entry."""
-    quat = sample.quat_xyzw
-    x, y, z, w = (quat / math.sqrt(quat.dot(quat))).tolist()
-    rotation = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """The sample's pose (``RigidPose.from_position_quat``), read-only: it is shared across ticks."""
     position = np.array(sample.position_in_world, dtype=np.float64)
-    return RigidPose(_frozen(position), _frozen(rotation))
+    return RigidPose(_frozen(position), _frozen(quat_to_matrix(sample.quat_xyzw)))
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
