@@ -24,16 +24,15 @@ beside a daemon that holds the configured one.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import os
-import socket
 import sys
 import tracemalloc
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from bench_loop_parts import free_endpoint, run_async  # scripts/: the benchmarks' shared parts
 
 from daemon.clock import Clock, MonotonicClock, SimulatedClock
 from daemon.config import Config, load_config, parse_config
@@ -50,19 +49,13 @@ def rss_mb() -> float:
     return resident_pages * _PAGE_BYTES / _MB
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def bench_config(path: str | None, rate_hz: float | None, zenoh: bool) -> Config:
     """The config at ``path`` (the built-in one if None), at ``rate_hz``, on a free Zenoh port."""
     document = load_config(path).model_dump(mode="json")
     if rate_hz is not None:
         document["loop"]["rate_hz"] = rate_hz
     document["zenoh"]["enabled"] = zenoh
-    document["zenoh"]["listen"] = [f"tcp/127.0.0.1:{_free_port()}"]
+    document["zenoh"]["listen"] = [free_endpoint()]
     return parse_config(document, path or "<bench>")
 
 
@@ -96,14 +89,6 @@ class RssSampler:
         self(now_s)
 
 
-def _runner() -> Any:
-    try:
-        import uvloop
-    except ImportError:
-        return asyncio.run
-    return uvloop.run  # what `bodylink run` uses
-
-
 def run_daemon(config: Config, clock: Clock, sampler: RssSampler, duration_s: float) -> dict[str, Any]:
     """Run the daemon for ``duration_s`` of daemon time with ``sampler`` on every tick.
 
@@ -112,7 +97,7 @@ def run_daemon(config: Config, clock: Clock, sampler: RssSampler, duration_s: fl
     """
     with Daemon(config, clock) as daemon:
         sampler.start_s = clock.now()
-        _runner()(daemon.run(duration_s, on_tick=sampler))
+        run_async(daemon.run(duration_s, on_tick=sampler))
         sampler.sample_at_end(clock.now())
         return {"ticks": daemon.stats.ticks, "missed_ticks": daemon.stats.missed_ticks}
 
