@@ -82,10 +82,16 @@ class _SourceReads:
         self.dropped = 0
         self.last_drop_reason: str | None = None
         self.written: tuple[Any, ...] | None = None
+        self._sample_json: tuple[object, bytes] = (None, b"null")  # (record, its JSON)
 
     def changed(self) -> bool:
-        # The sample as JSON bytes: what would be written, so -0.0 and 0.0 differ (a replay needs both).
-        key = (to_json(self.sample), self.health, self.dropped, self.last_drop_reason)
+        # The sample as JSON bytes: what would be written, so -0.0 and 0.0 differ (a replay needs both);
+        # encoded once per record (the tap keeps the same record while the source hands out one sample).
+        record, encoded = self._sample_json
+        if record is not self.sample:
+            encoded = to_json(self.sample)
+            self._sample_json = (self.sample, encoded)
+        key = (encoded, self.health, self.dropped, self.last_drop_reason)
         if key == self.written:
             return False
         self.written = key
