@@ -102,10 +102,15 @@ def clamp_point_to_allowed(
     Returns:
         The allowed point [m] and the reasons (``workspace:<face>``, ``keep_out:<k>:<face>``) that acted.
     """
+
+    def acceptable(candidate: Vec3) -> bool:
+        """In the workspace (faces included) and strictly inside no keep-out box; NaN is not."""
+        x, y, z = candidate.tolist()
+        return workspace.closed_holds(x, y, z) and not any(box.holds(x, y, z) for box in keep_out)
+
     point = np.array(point_in_world, dtype=np.float64).reshape(3)
-    x, y, z = point.tolist()
-    if workspace.closed_holds(x, y, z) and not any(box.holds(x, y, z) for box in keep_out):
-        return point, ()  # the usual tick: already allowed (NaN fails every comparison: not here)
+    if acceptable(point):
+        return point, ()  # the usual tick: already allowed
     reasons: dict[str, None] = {}
     for axis in range(3):
         if point[axis] < workspace.min_m[axis]:
@@ -114,10 +119,6 @@ def clamp_point_to_allowed(
         elif point[axis] > workspace.max_m[axis]:
             point[axis] = workspace.max_m[axis]
             reasons[f"workspace:{FACE_NAMES[2 * axis + 1]}"] = None
-
-    def acceptable(candidate: Vec3) -> bool:
-        in_workspace = bool(np.all(candidate >= workspace.min_m) and np.all(candidate <= workspace.max_m))
-        return in_workspace and not any(box.contains(candidate) for box in keep_out)
 
     for _ in range(len(keep_out) + 1):
         inside = [(k, box) for k, box in enumerate(keep_out) if box.contains(point)]
