@@ -33,10 +33,10 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
-# Two workers, one per core of the machines here: the real-clock tests mostly wait, so they keep their
-# deadlines beside a worker that computes.
+# One worker: the real-clock tests (signals, subprocess daemons, stalls) keep their deadlines only with
+# the machine's second core free; beside a computing worker one of them missed a 1 s exit bound.
 test: $(STAMP) lint
-	$(BIN)/python -m pytest -n 2
+	$(BIN)/python -m pytest
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q
