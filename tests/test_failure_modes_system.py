@@ -684,7 +684,11 @@ def test_fm14_blocked_loop_is_stopped_by_the_watchdog() -> None:
             worker.join(WAIT_S)
     assert not worker.is_alive() and not errors, errors
     assert body.entered_s is not None and body.left_s is not None
-    assert config.safety.watchdog_timeout_s < stopped_s - body.entered_s < 0.8
+    # The watchdog counts from the last kick, at the end of the tick before the blocked one: up to
+    # one period before the body read began, so the stop may come that much under the timeout
+    # after ``entered_s``, never more.
+    period_s = 1.0 / config.loop.rate_hz
+    assert config.safety.watchdog_timeout_s - period_s < stopped_s - body.entered_s < 0.8
     after = [s for s in states if s.t >= body.left_s]
     assert after and all(s.status == "fault" for s in after)
     assert after[0].stop_reason == "watchdog_expired"
