@@ -4,8 +4,9 @@
 Everything is measured in one run (these machines are shared and noisy: compare figures of the same
 run, each beside its anchor):
 
-- ``servo_floor_us_*``: the least any servo tick costs: Pinocchio's forward kinematics + Jacobian
-  of the daemon's model at varying joint positions, and one damped least-squares solve;
+- ``servo_floor_us_*``: the least any servo tick costs: Pinocchio's forward kinematics + frame
+  Jacobian of the daemon's arm at varying joint positions (``fk_jacobian_us_*`` alone), and one damped
+  least-squares solve; Pinocchio called directly, not through the daemon's model;
 - ``daemon_tick_us_*``: ``pipeline.step()`` on the simulated clock (Gen3, dual mode, armed, the
   trial running, the state published on Zenoh and the run recorded) minus the time spent inside the simulated
   participant and the fake arm (``sim_fakes_us_*``), per tick; ``state_encode_us_p50``: one state
@@ -39,6 +40,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from bench_loop_parts import (
     cpu_s,
     daemon_real_time_run,
@@ -50,6 +52,7 @@ from bench_loop_parts import (
     zenoh_one_way,
 )
 
+from common.linalg import solve_vector
 from daemon.clock import MonotonicClock
 from protocol.state import encode_state
 
@@ -57,25 +60,39 @@ DEFAULT_SPIN_S = 0.0001  # the timerfd wakes 100 us early; the rest is spun (the
 
 
 def bench_servo_floor(ticks: int) -> dict[str, float]:
-    """FK + Jacobian at varying joint positions and one damped least-squares solve, nothing else."""
+    """Pinocchio's forward kinematics and frame Jacobian of the daemon's arm at varying joint positions,
+    and one damped least-squares solve (with numpy's fastest path, the one the daemon uses): nothing
+    else, not even the daemon's own model wrapper (the configurations are made beforehand)."""
     with simulated_daemon(zenoh=False) as (daemon, _):
         model, damping = daemon.model, daemon.config.control.damping
+        pin_model, pin_data = model.pinocchio_model_and_data
+        frame_id = model.effector_frame_id
         rng = np.random.default_rng(7)
         low, high = model.lower_limits_rad, model.upper_limits_rad
         start = model.start_joint_positions_rad
         span = np.where(np.isfinite(high - low), (high - low) * 0.1, 0.3)
         angles = start + rng.uniform(-1.0, 1.0, (ticks, start.size)) * span
+        configurations = [model.configuration(row) for row in angles]
         twists = rng.normal(0.0, 0.05, (ticks, 6))
-        durations = np.empty(ticks)
+        damped = damping**2 * np.eye(6)
+        world_aligned = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        kinematics, durations = np.empty(ticks), np.empty(ticks)
         for i in range(ticks):
             began = time.perf_counter()
-            _, jacobian = model.effector_pose_and_jacobian(angles[i])
-            rows = jacobian.shape[0]
-            gram = jacobian @ jacobian.T + damping**2 * np.eye(rows)
-            jacobian.T @ np.linalg.solve(gram, twists[i, :rows])
+            pin.computeJointJacobians(pin_model, pin_data, configurations[i])
+            pin.updateFramePlacements(pin_model, pin_data)
+            jacobian = pin.getFrameJacobian(pin_model, pin_data, frame_id, world_aligned)
+            kinematics[i] = time.perf_counter() - began
+            jacobian.T @ solve_vector(jacobian @ jacobian.T + damped, twists[i])
             durations[i] = time.perf_counter() - began
     p50, p99 = percentiles_us(durations)
-    return {"servo_floor_us_p50": p50, "servo_floor_us_p99": p99}
+    k50, k99 = percentiles_us(kinematics)
+    return {
+        "servo_floor_us_p50": p50,
+        "servo_floor_us_p99": p99,
+        "fk_jacobian_us_p50": k50,
+        "fk_jacobian_us_p99": k99,
+    }
 
 
 def bench_daemon_tick(ticks: int) -> dict[str, float | int | str]:

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from common.arrays import FloatArray
+from common.linalg import solve_vector
 from common.rotations import Mat3, RigidPose, Vec3, matrix_to_axis_angle, norm
 
 
@@ -87,7 +88,7 @@ def damped_least_squares(jacobian: FloatArray, twist: FloatArray, damping: float
     """Joint velocities ``J^T (J J^T + damping^2 I)^-1 twist`` (minimum norm, bounded near singularities)."""
     rows = jacobian.shape[0]
     gram = jacobian @ jacobian.T + _damped_identity(rows, damping)
-    return np.asarray(jacobian.T @ np.linalg.solve(gram, twist), dtype=np.float64)
+    return np.asarray(jacobian.T @ solve_vector(gram, twist), dtype=np.float64)
 
 
 def clamp_at_joint_limits(

@@ -58,6 +58,8 @@ class RobotModel:
             self._model = pin.buildModelFromUrdf(str(path))
         self._data = self._model.createData()
         self._frame_id = self._model.getFrameId(self.spec.effector_frame)
+        # A reference into ``_data`` (Pinocchio updates it in place): looked up once, not per tick.
+        self._effector_placement = self._data.oMf[self._frame_id]
         joints = list(self._model.joints)[1:]
         self.joint_count = len(joints)
         self._idx_q = [int(j.idx_q) for j in joints]
@@ -74,6 +76,11 @@ class RobotModel:
         idx_q = np.array(self._idx_q, dtype=np.intp)
         self._linear_index = idx_q[~self._circular]  # q of a limited joint: its angle
         self._cos_index = idx_q[self._circular]  # q of a continuous joint: (cos, sin) from here
+        self._sin_index = self._cos_index + 1
+        self._linear_joints = np.flatnonzero(~self._circular)
+        self._circular_joints = np.flatnonzero(self._circular)
+        if self._linear_index.size + 2 * self._cos_index.size != self._model.nq:
+            raise ValueError(f"{name}: joints other than revolute and continuous are not supported")
         identity = base_in_world is None or (
             not np.any(base_in_world.position) and np.array_equal(base_in_world.rotation, np.eye(3))
         )
@@ -88,6 +95,16 @@ class RobotModel:
         return cls(robot.model, RigidPose(np.array(base.position_m, dtype=np.float64), rotation))
 
     @property
+    def pinocchio_model_and_data(self) -> tuple[pin.Model, pin.Data]:
+        """Pinocchio's model and the data this object computes in (the servo floor's benchmark
+        calls Pinocchio on them directly)."""
+        return self._model, self._data
+
+    @property
+    def effector_frame_id(self) -> int:
+        return int(self._frame_id)
+
+    @property
     def continuous_joints(self) -> NDArray[np.bool_]:
         """True for each joint without position limits (a URDF continuous joint)."""
         return self._circular.copy()
@@ -98,23 +115,31 @@ class RobotModel:
 
     def configuration(self, joint_positions_rad: FloatArray) -> FloatArray:
         """Pinocchio configuration q (nq) of joint angles [rad], joint_1 first."""
-        angles = np.asarray(joint_positions_rad, dtype=np.float64)
+        angles = joint_positions_rad
+        if type(angles) is not np.ndarray or angles.dtype != np.float64:
+            angles = np.asarray(angles, dtype=np.float64)
         if angles.shape != (self.joint_count,):
             raise ValueError(f"{self.name} has {self.joint_count} joints, got {angles.shape}")
-        q = np.zeros(self._model.nq)
-        # A continuous joint is (cos, sin) in Pinocchio's q; the others are their angle.
-        q[self._linear_index] = angles[~self._circular]
-        circular = angles[self._circular]
+        q = np.empty(self._model.nq)
+        # A continuous joint is (cos, sin) in Pinocchio's q; the others are their angle. Index
+        # arrays made once (``take`` with them is the boolean masks' selection, cheaper per tick).
+        q[self._linear_index] = angles.take(self._linear_joints)
+        circular = angles.take(self._circular_joints)
         q[self._cos_index] = np.cos(circular)
-        q[self._cos_index + 1] = np.sin(circular)
+        q[self._sin_index] = np.sin(circular)
         return q
 
     def effector_pose(self, joint_positions_rad: FloatArray) -> RigidPose:
         """Pose of the effector frame in W."""
         q = self.configuration(joint_positions_rad)
         pin.framesForwardKinematics(self._model, self._data, q)
-        placement = self._data.oMf[self._frame_id]
-        return self._in_world(np.array(placement.translation), np.array(placement.rotation))
+        return self._in_world(*self._placement())
+
+    def _placement(self) -> tuple[FloatArray, FloatArray]:
+        """The effector's position [m] and rotation in the base, from Pinocchio's last update:
+        one 4 x 4 conversion (the same numbers as ``translation`` and ``rotation``, read separately)."""
+        homogeneous = self._effector_placement.homogeneous
+        return homogeneous[:3, 3].copy(), homogeneous[:3, :3].copy()
 
     def _in_world(self, position_in_base: FloatArray, rotation_in_base: FloatArray) -> RigidPose:
         base = self._base_in_world
@@ -134,8 +159,7 @@ class RobotModel:
         jacobian = pin.getFrameJacobian(
             self._model, self._data, self._frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
-        placement = self._data.oMf[self._frame_id]
-        pose = self._in_world(np.array(placement.translation), np.array(placement.rotation))
+        pose = self._in_world(*self._placement())
         base = self._base_in_world
         if base is None:
             return pose, np.array(jacobian)

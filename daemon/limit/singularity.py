@@ -17,15 +17,10 @@ from typing import NamedTuple
 import numpy as np
 
 from common.arrays import FloatArray
+from common.linalg import singular_values
 
 # How far ahead the probe looks, as a time step along the target [s]: short enough to be local.
 PROBE_S = 0.01
-
-
-# The singular-value kernel behind np.linalg.svd(..., compute_uv=False), called without the wrapper's
-# checks and floating-point-error context (half the cost of the SVD of a 6 x 7 matrix); where this
-# numpy lays it out differently, the public function.
-_SINGULAR_VALUES = getattr(getattr(np.linalg, "_umath_linalg", None), "svd", None)
 
 
 def condition_number(jacobian: FloatArray) -> float:
@@ -37,16 +32,11 @@ def condition_number(jacobian: FloatArray) -> float:
 
 def finite_condition_number(jacobian: FloatArray) -> float:
     """:func:`condition_number` of a finite float64 2-D ``jacobian`` (the caller checked it)."""
-    singular_values: list[float] | None = None
-    if _SINGULAR_VALUES is not None:
-        singular_values = _SINGULAR_VALUES(jacobian, signature="d->d").tolist()
-    if singular_values is None or singular_values[-1] != singular_values[-1]:
-        # No kernel, or it did not converge (NaN): the public function, which raises as it always did.
-        singular_values = np.linalg.svd(jacobian, compute_uv=False).tolist()
-    smallest = singular_values[-1]
+    values = singular_values(jacobian)
+    smallest = values[-1]
     if smallest <= 0.0:
         return math.inf
-    return singular_values[0] / smallest
+    return values[0] / smallest
 
 
 def singularity_scale(condition: float, scale_from: float, halt_at: float) -> float:

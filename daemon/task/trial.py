@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from common.rotations import Vec3
+from common.rotations import Vec3, norm
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,7 +72,7 @@ class Trial:
         if self._appeared_s is None:
             self._appeared_s = now_s
         target = self.targets_in_world[self._index]
-        inside = float(np.linalg.norm(effector_position_in_world - target)) <= self.tolerance_m
+        inside = norm(effector_position_in_world - target) <= self.tolerance_m
         if not inside:
             self._inside_since_s = None
             return None
