@@ -15,6 +15,9 @@ run, each beside its anchor):
   the process's CPU share with the full step and Zenoh publishing; the same wake-up with an empty
   step and with 200 us of busy work (the mechanism itself); the anchor: a plain ``asyncio.sleep``
   loop (``asyncio_sleep_lateness_us_p99_1000hz``);
+- ``zenoh_put_us_p50`` and ``mcap_add_us_p50``: one Zenoh ``put`` and one MCAP ``add_message`` of the
+  state's bytes, each its library's call alone (what publishing and recording cost at the least);
+  ``daemon_tick_vs_floor_*``: the tick over the floor;
 - ``state_one_way_us_p99``: from a 1 kHz tick's start to the state's receipt by a Zenoh subscriber
   in another process (``CLOCK_MONOTONIC`` is one time line for both); the anchor
   ``zenoh_one_way_us_p99``: Zenoh alone, the same message size, publisher and subscriber processes;
@@ -138,6 +141,40 @@ def bench_daemon_tick(ticks: int) -> dict[str, float | int | str]:
         "state_encode_us_p50": percentiles_us(encode)[0],
         "state_bytes": len(encode_state(state)),
     }
+
+
+def bench_io_anchors(ticks: int, state: bytes) -> dict[str, float]:
+    """What the tick's two outputs cost in Python at the least, beside the tick itself: one Zenoh
+    ``put`` of the state's bytes (a peer on loopback, no subscriber), and one MCAP ``add_message`` of
+    them into memory (the recorder's writer settings). Each is one call of its library."""
+    import io
+
+    import zenoh
+    from bench_loop_parts import _zenoh_config, free_endpoint
+
+    from daemon.record.writer import new_writer
+
+    session: Any = zenoh.open(_zenoh_config(listen=free_endpoint()))
+    try:
+        publisher = session.declare_publisher("bench/anchor")
+        puts = np.empty(ticks)
+        for i in range(ticks):
+            began = time.perf_counter()
+            publisher.put(state)
+            puts[i] = time.perf_counter() - began
+        publisher.undeclare()
+    finally:
+        session.close()
+    writer = new_writer(io.BytesIO())
+    writer.start(profile="", library="bench")
+    channel = writer.register_channel(topic="bench", message_encoding="json", schema_id=0)
+    adds = np.empty(ticks)
+    for i in range(ticks):
+        began = time.perf_counter()
+        writer.add_message(channel_id=channel, log_time=i, data=state, publish_time=i, sequence=i)
+        adds[i] = time.perf_counter() - began
+    writer.finish()  # type: ignore[no-untyped-call]
+    return {"zenoh_put_us_p50": percentiles_us(puts)[0], "mcap_add_us_p50": percentiles_us(adds)[0]}
 
 
 def _busy(duration_s: float) -> Callable[[float], None]:
@@ -278,6 +315,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     results.update(bench_servo_floor(ticks))
     results.update(bench_daemon_tick(ticks))
+    with simulated_daemon(zenoh=False) as (daemon, clock):
+        clock.advance(0.005)
+        state_bytes = encode_state(daemon.pipeline.step(clock.now()))
+    results.update(bench_io_anchors(ticks, state_bytes))
+    for q in ("p50", "p99"):
+        results[f"daemon_tick_vs_floor_{q}"] = round(
+            float(results[f"daemon_tick_us_{q}"]) / max(float(results[f"servo_floor_us_{q}"]), 1e-3), 1
+        )
     results.update(bench_wake(seconds, args.spin_s, args.fifo))
     results.update(bench_real_time(seconds, args.spin_s))
     results.update(bench_zenoh(int(seconds * 1000), int(results["state_bytes"])))
