@@ -23,13 +23,13 @@ from __future__ import annotations
 import math
 import types
 from collections.abc import Sequence
-from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar, Union, get_args, get_origin
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError
 from pydantic_core import ErrorDetails, PydanticCustomError
 
 from common.errors import BodylinkError
+from common.reasons import DropReason
 from common.rotations import QUAT_NORM_LIMIT
 
 MAX_PAYLOAD_BYTES = 64 * 1024
@@ -48,20 +48,9 @@ T = TypeVar("T")
 # -- why a payload was dropped ----------------------------------------------------------------------
 
 
-class DropKind(StrEnum):
-    """The first word of a drop reason; a field follows after ``:`` when the error has one."""
-
-    OVERSIZED = "oversized"  # beyond MAX_PAYLOAD_BYTES, refused before parsing
-    INVALID_JSON = "invalid_json"  # not JSON, not UTF-8, or nested too deep
-    WRONG_TYPE = "wrong_type"  # a string or bool for a number, an object for an array, ...
-    MISSING_FIELD = "missing_field"
-    UNKNOWN_FIELD = "unknown_field"
-    WRONG_LENGTH = "wrong_length"  # an array or string too short or too long
-    BAD_VALUE = "bad_value"  # not one of the allowed names (frame, tracking, schema_version, ...)
-    OUT_OF_RANGE = "out_of_range"  # a bound: a negative counter, a position beyond 1 km, ...
-    NON_FINITE = "non_finite"  # NaN or Infinity
-    NOT_UNIT = "not_unit"  # a quaternion whose norm is not within QUAT_NORM_TOLERANCE of 1
-    INTERNAL_ERROR = "internal_error"  # the receiving code failed (a bug): see the logged traceback
+DropKind = DropReason
+"""The first word of a drop reason (:class:`common.reasons.DropReason`, the daemon's one vocabulary of
+them); a field follows after ``:`` when the error has one."""
 
 
 _KIND_OF_ERROR: dict[str, DropKind] = {
