@@ -34,6 +34,18 @@ from collections.abc import Callable
 import numpy as np
 
 from adapters.base import JointFeedback, RobotAdapter
+from common.reasons import (
+    InputProblem,
+    LimitReason,
+    LoopReason,
+    RobotProblem,
+    Source,
+    StopProgress,
+    StopReason,
+    in_fault,
+    latched,
+    with_detail,
+)
 from common.rotations import RigidPose
 from common.vocabulary import MODES, ControlMode, Status
 from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest, Report
@@ -225,7 +237,9 @@ class ControlPipeline:
             stop_reason = input_stop_reason(self.mode, frame)
             if stop_reason is not None:
                 self.supervisor.stop(stop_reason, now_s)
-        reasons = (*frame.reasons, "loop_stalled") if self._stalled_this_tick else tuple(frame.reasons)
+        reasons = (
+            (*frame.reasons, LoopReason.LOOP_STALLED) if self._stalled_this_tick else tuple(frame.reasons)
+        )
         status = self.supervisor.status
         stop_time_left_s = cut_reason = None
         if status == "stopping":
@@ -269,8 +283,8 @@ class ControlPipeline:
         command = limited.joint_velocities_rad_s
         reasons = limited.reasons
         if limited.non_finite:
-            self.supervisor.fault("command_non_finite", sensed.now_s, immediate=False)
-            if "state_non_finite" in limited.reasons:
+            self.supervisor.fault(LimitReason.COMMAND_NON_FINITE, sensed.now_s, immediate=False)
+            if LimitReason.STATE_NON_FINITE in limited.reasons:
                 # The limiter cannot judge a command without a finite Jacobian and pose: ramp the
                 # previous (checked) command down in joint space instead of cutting it.
                 command = ramp_down(
@@ -288,7 +302,7 @@ class ControlPipeline:
                     cut, float(np.abs(command).max()), self.stop_cuts,
                 )  # fmt: skip
                 command = np.zeros(self.model.joint_count)
-                reasons = (*reasons, "stop_cut")
+                reasons = (*reasons, StopProgress.STOP_CUT)
         return Output(command, tuple(reasons), limited.condition_number)
 
     # 5. Act and report: the robot, the end of a stop, the task, the state for every display --------
@@ -311,7 +325,9 @@ class ControlPipeline:
         reasons = [*decision.reasons, *control.reasons, *output.reasons]
         stop_reason = self.supervisor.stop_reason
         if self.supervisor.status != "armed" and stop_reason is not None:
-            reasons.append(f"{'fault' if self.supervisor.status == 'fault' else 'latched'}:{stop_reason}")
+            reasons.append(
+                in_fault(stop_reason) if self.supervisor.status == "fault" else latched(stop_reason)
+            )
         summary = TickSummary(self.supervisor.status, tuple(reasons), stop_reason, output.condition_number)
         state = build_state(
             now_s, self.tick, self.mode, summary, sensed.frame, link_output, self._effector_position_shown,
@@ -327,7 +343,9 @@ class ControlPipeline:
                 self.display_errors += 1
                 if self.display_errors == 1:
                     log.exception("a display failed; stopping")
-                self.report_fault(f"display_failed:{type(error).__name__}", immediate=False)
+                self.report_fault(
+                    with_detail(StopReason.DISPLAY_FAILED, type(error).__name__), immediate=False
+                )
         return state
 
     # Robot ----------------------------------------------------------------------------------
@@ -337,9 +355,9 @@ class ControlPipeline:
         except Exception as error:  # any adapter failure is a fault, never an exception in the loop
             self._robot_failed = True
             self._ensure_feedback()
-            return f"robot_error:{error}"
+            return with_detail(RobotProblem.ROBOT_ERROR, error)
         issue = robot_problem(feedback, now_s, self.config.safety.robot_feedback_timeout_s)
-        if issue != "robot_feedback_non_finite":
+        if issue != RobotProblem.ROBOT_FEEDBACK_NON_FINITE:
             self._feedback = feedback
         self._ensure_feedback()
         return issue
@@ -361,7 +379,7 @@ class ControlPipeline:
         except Exception as error:
             self._robot_failed = True
             self._previous_command = np.zeros(self.model.joint_count)
-            self.supervisor.fault(f"robot_error:{error}", now_s, immediate=True)
+            self.supervisor.fault(with_detail(RobotProblem.ROBOT_ERROR, error), now_s, immediate=True)
             return False
         return True
 
@@ -371,7 +389,7 @@ class ControlPipeline:
         self._previous_command = np.zeros(self.model.joint_count)
         self.inputs.require_joystick_rest()
         reason = self.supervisor.stop_reason or ""
-        if reason.startswith("body_"):
+        if reason.startswith(f"{Source.BODY}_"):
             self.inputs.forget_body()
 
     def _jacobian_at(self, joint_positions_rad: np.ndarray) -> np.ndarray:
@@ -417,11 +435,11 @@ class ControlPipeline:
                 np.isfinite(effector_pose.rotation)
             )
             if not pose_finite:
-                problems.append("effector_pose_non_finite")
+                problems.append(RobotProblem.EFFECTOR_POSE_NON_FINITE)
             if self._stalled_this_tick:
                 # This tick's inputs and feedback may have been read before the stall ended: the
                 # next tick's checks, on fresh readings, decide.
-                problems.append("loop_stalled")
+                problems.append(LoopReason.LOOP_STALLED)
             refusal = supervisor.arm(problems, now_s)
             if refusal is None and not was_armed:
                 self._anchor(effector_pose)
@@ -433,10 +451,10 @@ class ControlPipeline:
                     # The operator cleared it and the robot answered this tick: command it again.
                     self._robot_failed = False
                 return refusal
-            supervisor.stop("operator_disarm", now_s)
+            supervisor.stop(StopReason.OPERATOR_DISARM, now_s)
             return None
         if request.name == "stop":
-            supervisor.stop(f"operator_stop:{request.origin}", now_s)
+            supervisor.stop(with_detail(StopReason.OPERATOR_STOP, request.origin), now_s)
             return None
         if request.name == "reattach":
             self.control_law.reattach()
@@ -446,7 +464,7 @@ class ControlPipeline:
                 return self.task.execute(request.name, request.argument, now_s, self)
             except Exception as error:  # never an exception inside the loop
                 self._task_failed(error)
-                return f"task_failed:{type(error).__name__}"
+                return with_detail(StopReason.TASK_FAILED, type(error).__name__)
         if request.name != "mode":
             return f"unknown_command:{request.name}"
         return self._switch_mode(request.argument, frame, robot_issue)
@@ -458,7 +476,7 @@ class ControlPipeline:
             problems = [
                 p
                 for p in arm_problems(mode, frame, robot_issue, self._stop_button)
-                if p != "joystick_not_at_rest"
+                if p != InputProblem.JOYSTICK_NOT_AT_REST
             ]
             if problems:
                 return problems[0]
@@ -480,7 +498,7 @@ class ControlPipeline:
         self.task_errors += 1
         if self.task_errors == 1:
             log.exception("the task failed; stopping")
-        self.report_fault(f"task_failed:{type(error).__name__}", immediate=False)
+        self.report_fault(with_detail(StopReason.TASK_FAILED, type(error).__name__), immediate=False)
 
     def _update_task(self, now_s: float, effector_position: np.ndarray) -> TargetMessage | None:
         view = TaskView(now_s, self.tick, self.supervisor.status, effector_position)

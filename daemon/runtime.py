@@ -24,6 +24,7 @@ import numpy as np
 from adapters import registry
 from adapters.base import AdapterError, RobotDescription
 from common.errors import BodylinkError
+from common.reasons import StopReason
 from daemon.act.bounded_call import call_with_timeout
 from daemon.clock import Clock
 from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest
@@ -378,12 +379,12 @@ class Daemon:
 
         def step(now_s: float) -> None:
             for fault in self.background.take():
-                pipeline.report_fault(f"background_task_died:{fault.name}", immediate=False)
+                pipeline.report_fault(fault.fault, immediate=False)
             if (self._shutdown_requests or ending_since_s) and pipeline.status == "armed":
-                pipeline.report_stop("shutdown" if self._shutdown_requests else "run_ended")
+                pipeline.report_stop(StopReason.SHUTDOWN if self._shutdown_requests else StopReason.RUN_ENDED)
             if self._shutdown_requests > 1:
                 if pipeline.status in ("armed", "stopping"):
-                    pipeline.report_fault("shutdown_immediate", immediate=True)
+                    pipeline.report_fault(StopReason.SHUTDOWN_IMMEDIATE, immediate=True)
                 self._immediate_tick_done = True
             self.tick(now_s)
             stall_s = watchdog.kick()

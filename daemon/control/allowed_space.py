@@ -11,10 +11,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.reasons import keep_out_face, workspace_face
 from common.rotations import Vec3
 from daemon.config.safety import BoxConfig, SafetyConfig
 
 FACE_NAMES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
+
 
 @dataclass(frozen=True, eq=False)
 class Box:
@@ -63,7 +65,6 @@ class Box:
         """True when the point is inside or on a face."""
         (x0, y0, z0), (x1, y1, z1) = self._low, self._high
         return x0 <= x <= x1 and y0 <= y <= y1 and z0 <= z <= z1
-
 
 
 @dataclass(frozen=True)
@@ -115,10 +116,10 @@ def clamp_point_to_allowed(
     for axis in range(3):
         if point[axis] < workspace.min_m[axis]:
             point[axis] = workspace.min_m[axis]
-            reasons[f"workspace:{FACE_NAMES[2 * axis]}"] = None
+            reasons[workspace_face(FACE_NAMES[2 * axis])] = None
         elif point[axis] > workspace.max_m[axis]:
             point[axis] = workspace.max_m[axis]
-            reasons[f"workspace:{FACE_NAMES[2 * axis + 1]}"] = None
+            reasons[workspace_face(FACE_NAMES[2 * axis + 1])] = None
 
     for _ in range(len(keep_out) + 1):
         inside = [(k, box) for k, box in enumerate(keep_out) if box.contains(point)]
@@ -136,5 +137,5 @@ def clamp_point_to_allowed(
             candidate[axis] = box.min_m[axis] if face_index % 2 == 0 else box.max_m[axis]
             candidates.append((face_index, candidate))
         face_index, point = next(((f, c) for f, c in candidates if acceptable(c)), candidates[0])
-        reasons[f"keep_out:{index}:{FACE_NAMES[face_index]}"] = None
+        reasons[keep_out_face(index, FACE_NAMES[face_index])] = None
     return point, tuple(reasons)

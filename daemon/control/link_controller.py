@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.reasons import LimitReason, clamped_target
 from common.rotations import Mat3, RigidPose
 from common.vocabulary import ControlMode
 from daemon.config.models import Config
@@ -79,10 +80,10 @@ class LinkController:
             raise RuntimeError("LinkController.step before anchor(): arm first")
         link_output = link.step(frame.body_pose_in_world, frame.joystick_velocity_in_world, dt_s)
         if link_output.holding:
-            reasons.append("link_holding")
+            reasons.append(LimitReason.LINK_HOLDING)
         desired, clamp_reasons = self._allowed_space.clamp(link_output.desired_position_in_world)
         if clamp_reasons:
-            reasons.extend(f"target_{reason}" for reason in clamp_reasons)
+            reasons.extend(clamped_target(reason) for reason in clamp_reasons)
             link.limit_desired(desired, frame.body_pose_in_world)
             link_output = LinkOutput(
                 desired, link_output.link_in_body, link_output.joystick_velocity_in_world, link_output.holding
@@ -98,7 +99,7 @@ class LinkController:
             joint_positions_rad,
         )
         if servo.scale < 1.0:
-            reasons.append("speed_limited")
+            reasons.append(LimitReason.SPEED_LIMITED)
         return link_output, servo.joint_velocities_rad_s
 
     def held_output(self, effector_position_in_world: np.ndarray, stopping: bool) -> LinkOutput:

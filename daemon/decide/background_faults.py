@@ -18,10 +18,11 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
+from common.reasons import StopReason, with_detail
+
 LOGGER = logging.getLogger("bodylink.safety")
 
 MAX_PENDING = 64  # entries kept between two take() calls: a thread dying in a loop cannot grow memory
-FAULT_PREFIX = "background_task_died:"
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ class BackgroundFault:
     @property
     def fault(self) -> str:
         """The fault code the control loop raises for it."""
-        return f"{FAULT_PREFIX}{self.name}"
+        return with_detail(StopReason.BACKGROUND_TASK_DIED, self.name)
 
 
 class BackgroundFaults:

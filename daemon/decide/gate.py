@@ -21,6 +21,7 @@ from typing import Literal
 import numpy as np
 
 from adapters.base import JointFeedback
+from common.reasons import Health, InputProblem, RobotProblem, Source, health_problem, with_detail
 from common.vocabulary import ControlMode
 from daemon.config.safety import AgeLimits
 from daemon.sense.input_frame import InputFrame
@@ -32,25 +33,30 @@ _STOPPING_JOYSTICK_STATES = ("unhealthy", "decelerate", "zero", "lost")
 # dropped at once (a controlled stop). Every other report (occluded, missing, no frames, stale, a
 # bridge's own flag, ...) means "no new sample": LiveInputs hands no sample read under a report to the
 # guard, so the pose is not used and the age of the last healthy one decides, as for silence.
-UNTRUSTED_BODY_HEALTH = ("relocalized", "unknown_body", "no_model_def", "unsupported_version")
+UNTRUSTED_BODY_HEALTH = (
+    Health.RELOCALIZED,
+    Health.UNKNOWN_BODY,
+    Health.NO_MODEL_DEF,
+    Health.UNSUPPORTED_VERSION,
+)
 
 
 def _body_reason(frame: InputFrame) -> str:
-    # Called only where the body is known not to be usable; "body_stale" if the frame says nothing.
-    return frame.body_problem or "body_stale"
+    # Called only where the body is known not to be usable; body_stale if the frame says nothing.
+    return frame.body_problem or InputProblem.BODY_STALE
 
 
 def robot_problem(feedback: JointFeedback | None, now_s: float, timeout_s: float) -> str | None:
     """``robot_feedback_missing``, ``robot_fault:<text>``, ``robot_feedback_non_finite`` or
     ``robot_feedback_stale``; None if fine."""
     if feedback is None:
-        return "robot_feedback_missing"
+        return RobotProblem.ROBOT_FEEDBACK_MISSING
     if feedback.fault is not None:
-        return f"robot_fault:{feedback.fault}"
+        return with_detail(RobotProblem.ROBOT_FAULT, feedback.fault)
     if not np.all(np.isfinite(feedback.positions_rad)):
-        return "robot_feedback_non_finite"
+        return RobotProblem.ROBOT_FEEDBACK_NON_FINITE
     if now_s - feedback.receive_time_s > timeout_s:
-        return "robot_feedback_stale"
+        return RobotProblem.ROBOT_FEEDBACK_STALE
     return None
 
 
@@ -72,9 +78,9 @@ def arm_problems(
         problems.append(body_problem)
     joystick = frame.joystick
     if (USES_JOYSTICK[mode] or stop_button) and joystick.state == "unhealthy":
-        problems.append(f"joystick_{joystick.health}")
+        problems.append(health_problem(Source.JOYSTICK, joystick.health))
     if not joystick.raw_at_rest:
-        problems.append("joystick_not_at_rest")
+        problems.append(InputProblem.JOYSTICK_NOT_AT_REST)
     return problems
 
 
@@ -103,7 +109,7 @@ def input_cut_reason(
             problem = frame.joystick_problem
             if problem is not None:
                 return problem
-            return "joystick_stale" if health is None else f"joystick_{health}"
+            return InputProblem.JOYSTICK_STALE if health is None else health_problem(Source.JOYSTICK, health)
     return None
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+from common.reasons import LoopReason
 from common.vocabulary import Status
 
 log = logging.getLogger("bodylink.safety")
@@ -139,7 +140,7 @@ class SafetySupervisor:
         self.stalls += 1
         self._stall_status = self.status
         if self.status in ("armed", "stopping"):
-            self.fault("watchdog_expired", now_s, immediate=True)
+            self.fault(LoopReason.WATCHDOG_EXPIRED, now_s, immediate=True)
             return True
         self.still_stalls += 1
         self.longest_still_stall_s = max(self.longest_still_stall_s, stall_s)

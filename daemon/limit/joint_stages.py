@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.arrays import FloatArray
+from common.reasons import LimitReason, joint_limit
 
 BoolArray = NDArray[np.bool_]
 
@@ -65,7 +66,7 @@ def sanitized(
 ) -> tuple[list[float], tuple[str, ...], bool]:
     """:func:`sanitize_target` on lists: the target, the reasons, whether the raw command was non-finite."""
     if not all_finite(raw_rad_s):
-        return [0.0] * len(joint_speed_rad_s), ("command_non_finite",), True
+        return [0.0] * len(joint_speed_rad_s), (LimitReason.COMMAND_NON_FINITE,), True
     if stopping:
         return [0.0] * len(joint_speed_rad_s), (), False
     largest = max(map(abs, raw_rad_s))
@@ -75,7 +76,7 @@ def sanitized(
     unit = [value / largest for value in raw_rad_s]
     worst_per_unit = max([abs(u) / cap for u, cap in zip(unit, joint_speed_rad_s, strict=True)])
     if largest * worst_per_unit > 1.0:
-        return [u / worst_per_unit for u in unit], ("joint_speed_capped",), False
+        return [u / worst_per_unit for u in unit], (LimitReason.JOINT_SPEED_CAPPED,), False
     return list(raw_rad_s), (), False
 
 
@@ -180,7 +181,7 @@ def joint_margin_stage(
         if blocked:
             target[i] = 0.0
         if blocked or braking[i]:
-            reasons.append(f"joint_limit:{i + 1}")
+            reasons.append(joint_limit(i + 1))
     return target, inside, braking, tuple(reasons)
 
 

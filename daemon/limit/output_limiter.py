@@ -44,6 +44,7 @@ from typing import NamedTuple
 import numpy as np
 
 from common.arrays import FloatArray
+from common.reasons import LimitReason, StopProgress
 from daemon.config.models import Config
 from daemon.control.allowed_space import AllowedSpace, Box
 from daemon.control.resolved_rate import ServoLimits
@@ -257,18 +258,18 @@ def _cap_scale(
     if not (math.isfinite(joint_ratio) and math.isfinite(linear_ratio) and math.isfinite(angular_ratio)):
         # max() would hide a NaN behind a number
         ratios = (
-            (joint_ratio, "joint_speed_capped"),
-            (linear_ratio, "cartesian_speed_capped"),
-            (angular_ratio, "angular_speed_capped"),
+            (joint_ratio, LimitReason.JOINT_SPEED_CAPPED),
+            (linear_ratio, LimitReason.CARTESIAN_SPEED_CAPPED),
+            (angular_ratio, LimitReason.ANGULAR_SPEED_CAPPED),
         )
         return 0.0, tuple(reason for ratio, reason in ratios if not ratio <= 1.0)
     worst = max(joint_ratio, linear_ratio, angular_ratio)
     if worst <= 1.0:
         return 1.0, ()
     ratios = (
-        (joint_ratio, "joint_speed_capped"),
-        (linear_ratio, "cartesian_speed_capped"),
-        (angular_ratio, "angular_speed_capped"),
+        (joint_ratio, LimitReason.JOINT_SPEED_CAPPED),
+        (linear_ratio, LimitReason.CARTESIAN_SPEED_CAPPED),
+        (angular_ratio, LimitReason.ANGULAR_SPEED_CAPPED),
     )
     return 1.0 / worst, tuple(reason for ratio, reason in ratios if ratio > 1.0)
 
@@ -349,14 +350,14 @@ def limit_command(
         )
     joints = positions.tolist()
     if not (all_finite(joints) and _finite_matrix(jacobian) and all_finite(position.tolist())):
-        return _zero_command(n, ("state_non_finite",))
+        return _zero_command(n, (LimitReason.STATE_NON_FINITE,))
 
     reasons: list[str] = []
     non_finite = False
     sent = previous.tolist()
     if not all_finite(sent):
         sent = [v if math.isfinite(v) else 0.0 for v in sent]
-        reasons.append("previous_non_finite")
+        reasons.append(LimitReason.PREVIOUS_NON_FINITE)
         non_finite = True
     # The command actually sent this tick is capped (stage 6), so the bands below are computed from the
     # previous command within the joint caps: an oversized one lasts at most until the guard.
@@ -375,7 +376,7 @@ def limit_command(
         # Joints braking at a limit come down at least as fast as the others (never slower than a_s).
         ramp_acceleration = brake_deceleration = ramp.deceleration_rad_s2
         if ramp.steepened:
-            reasons.append("stop_deadline")
+            reasons.append(StopProgress.STOP_DEADLINE)
 
     # 0. sanitise
     target, sanitize_reasons, raw_non_finite = sanitized(raw.tolist(), stopping, caps)
@@ -422,7 +423,7 @@ def limit_command(
     # 5. acceleration
     out, rate_limited = rate_stage(target, sent, step_s, ramp_acceleration, braking, brake_deceleration)
     if rate_limited:
-        reasons.append("stop_ramp" if stopping else "acceleration_limited")
+        reasons.append(StopProgress.STOP_RAMP if stopping else LimitReason.ACCELERATION_LIMITED)
 
     # 6. final guard
     command = np.array(out, dtype=np.float64)
@@ -431,7 +432,7 @@ def limit_command(
     if guard < 1.0 - GUARD_SLACK:
         command = command * guard
         out = command.tolist()
-        reasons.append("output_rescaled")
+        reasons.append(LimitReason.OUTPUT_RESCALED)
     if not all_finite(out):
-        return _zero_command(n, (*reasons, "output_non_finite"), condition)
+        return _zero_command(n, (*reasons, LimitReason.OUTPUT_NON_FINITE), condition)
     return LimitedCommand(command, tuple(reasons), non_finite, condition)

@@ -18,6 +18,7 @@ import numpy as np
 
 from common.arrays import FloatArray
 from common.linalg import singular_values
+from common.reasons import LimitReason
 
 # How far ahead the probe looks, as a time step along the target [s]: short enough to be local.
 PROBE_S = 0.01
@@ -93,5 +94,5 @@ def limit_singularity(
     scale = singularity_scale(condition, scale_from * widen, halt_at * widen)
     if scale >= 1.0:
         return SingularityResult(target_rad_s, 1.0, leaving, ())
-    reason = "singularity_halt" if scale <= 0.0 else "singularity_scaled"
+    reason = LimitReason.SINGULARITY_HALT if scale <= 0.0 else LimitReason.SINGULARITY_SCALED
     return SingularityResult(target_rad_s * scale, scale, leaving, (reason,))

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.arrays import FloatArray
+from common.reasons import LimitReason, keep_out_face, workspace_face
 from common.rotations import Vec3
 from daemon.control.allowed_space import FACE_NAMES, Box
 from daemon.limit.joint_stages import max_abs
@@ -37,7 +38,6 @@ RESIDUAL_TOLERANCE_M_S = 1e-6
 # rows only (needed when locked joints leave fewer than 6 free ones), before the command is halted.
 FULL_PASSES = 2
 LINEAR_PASSES = 2
-
 
 
 class Boundary(NamedTuple):
@@ -96,10 +96,10 @@ def boundaries_within(
     for axis in range(3):
         distance = p[axis] - low[axis]
         if distance <= widest_band_m:
-            rules.append(Boundary(_unit(axis, -1.0), distance, f"workspace:{FACE_NAMES[2 * axis]}"))
+            rules.append(Boundary(_unit(axis, -1.0), distance, workspace_face(FACE_NAMES[2 * axis])))
         distance = high[axis] - p[axis]
         if distance <= widest_band_m:
-            rules.append(Boundary(_unit(axis, 1.0), distance, f"workspace:{FACE_NAMES[2 * axis + 1]}"))
+            rules.append(Boundary(_unit(axis, 1.0), distance, workspace_face(FACE_NAMES[2 * axis + 1])))
     for index, box in enumerate(keep_out):
         low = box.min_m.tolist()
         high = box.max_m.tolist()
@@ -112,7 +112,7 @@ def boundaries_within(
             axis = max(range(3), key=lambda a: abs(gap[a]))
             face = FACE_NAMES[2 * axis + (0 if gap[axis] > 0.0 else 1)]
             direction = (gap[0] / distance, gap[1] / distance, gap[2] / distance)
-            rules.append(Boundary(direction, distance, f"keep_out:{index}:{face}"))
+            rules.append(Boundary(direction, distance, keep_out_face(index, face)))
         else:
             depths = [
                 p[a] - low[a] if f % 2 == 0 else high[a] - p[a] for f, a in enumerate((0, 0, 1, 1, 2, 2))
@@ -123,7 +123,7 @@ def boundaries_within(
             axis = face_index // 2
             # Deeper is away from the nearest face: +axis from a min face, -axis from a max face.
             deeper = _unit(axis, 1.0 if face_index % 2 == 0 else -1.0)
-            rules.append(Boundary(deeper, -depths[face_index], f"keep_out:{index}:{FACE_NAMES[face_index]}"))
+            rules.append(Boundary(deeper, -depths[face_index], keep_out_face(index, FACE_NAMES[face_index])))
     return rules
 
 
@@ -288,4 +288,4 @@ def boundary_stage(
         if rows not in inverses:
             inverses[rows] = damped_pseudo_inverse(jacobian[:rows], free)
         target = target + inverses[rows] @ np.array(task_delta + [0.0] * (rows - 3))
-    return [0.0] * len(target_rad_s), (*labels, "boundary_halt")
+    return [0.0] * len(target_rad_s), (*labels, LimitReason.BOUNDARY_HALT)

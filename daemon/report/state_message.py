@@ -9,6 +9,7 @@ from typing import Any, TypeVar
 import numpy as np
 from pydantic import BaseModel
 
+from common.reasons import LimitReason, with_detail
 from common.vocabulary import ControlMode, Status
 from daemon.control.virtual_link import LinkOutput
 from daemon.sense.input_frame import InputFrame
@@ -48,7 +49,7 @@ def _shown(values: np.ndarray, reasons: list[str], name: str) -> tuple[float, ..
     numbers: list[float] = np.asarray(values, dtype=np.float64).tolist()
     if all(map(math.isfinite, numbers)):
         return tuple(numbers)
-    reasons.append(f"display_non_finite:{name}")
+    reasons.append(with_detail(LimitReason.DISPLAY_NON_FINITE, name))
     return tuple(v if math.isfinite(v) else 0.0 for v in numbers)
 
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from adapters.base import PoseSample
 from common.arrays import FloatArray
+from common.reasons import DropReason
 from common.rotations import norm
 from daemon.config.safety import AgeLimits, SafetyConfig
 from protocol.codec import POSITION_LIMIT_M
@@ -38,13 +39,13 @@ BodyState = Literal["fresh", "decelerate", "zero", "lost", "acquiring", "missing
 Freshness = Literal["fresh", "decelerate", "zero", "lost"]
 
 BODY_DROP_REASONS = (
-    "non_finite",
-    "out_of_range",
-    "quat_norm",
-    "future_stamp",
-    "jump",
-    "out_of_order",
-    "invalid",
+    DropReason.NON_FINITE,
+    DropReason.OUT_OF_RANGE,
+    DropReason.QUAT_NORM,
+    DropReason.FUTURE_STAMP,
+    DropReason.JUMP,
+    DropReason.OUT_OF_ORDER,
+    DropReason.INVALID,
 )
 """Keys of :attr:`BodyGuardResult.dropped` (all present from the start, at 0)."""
 
@@ -58,7 +59,7 @@ isfinite = math.isfinite
 class SampleRejected(Exception):
     """Internal: a sample failed a check; ``reason`` is the counter it goes to."""
 
-    def __init__(self, reason: str) -> None:
+    def __init__(self, reason: DropReason) -> None:
         super().__init__(reason)
         self.reason = reason
 
@@ -87,13 +88,13 @@ def real_number(value: object) -> float:
     """``value`` as a finite float; raise :class:`SampleRejected` (``invalid`` / ``non_finite``)."""
     if type(value) is float:  # the common case, without the numbers ABC's (slow) isinstance checks
         if not isfinite(value):
-            raise SampleRejected("non_finite")
+            raise SampleRejected(DropReason.NON_FINITE)
         return value
     if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-        raise SampleRejected("invalid")
+        raise SampleRejected(DropReason.INVALID)
     number = float(value)
     if not math.isfinite(number):
-        raise SampleRejected("non_finite")
+        raise SampleRejected(DropReason.NON_FINITE)
     return number
 
 
@@ -111,12 +112,12 @@ def real_vector_and_floats(values: object, size: int) -> tuple[FloatArray, list[
     else:
         array = np.asarray(values)
         if array.dtype.kind not in "fiu" or array.shape != (size,):
-            raise SampleRejected("invalid")
+            raise SampleRejected(DropReason.INVALID)
         vector = np.array(array, dtype=np.float64)
     floats: list[float] = vector.tolist()
     for value in floats:
         if not isfinite(value):
-            raise SampleRejected("non_finite")
+            raise SampleRejected(DropReason.NON_FINITE)
     return vector, floats
 
 
@@ -165,7 +166,7 @@ class BodyGuardResult:
     frame_number: int | None
     acquired_frames: int
     dropped: Mapping[str, int]
-    last_rejection: str | None
+    last_rejection: DropReason | None
 
 
 class BodySampleGuard:
@@ -185,9 +186,9 @@ class BodySampleGuard:
     def __init__(self, safety: SafetyConfig, age_limits: AgeLimits) -> None:
         self._safety = safety
         self._limits = age_limits
-        self._dropped = dict.fromkeys(BODY_DROP_REASONS, 0)
+        self._dropped: dict[str, int] = dict.fromkeys(BODY_DROP_REASONS, 0)
         self._dropped_view: Mapping[str, int] | None = None  # the counters' snapshot until the next drop
-        self._last_rejection: str | None = None
+        self._last_rejection: DropReason | None = None
         self._last_seen: object = None
         self._last_key: object = None
         self._reference: PoseSample | None = None
@@ -217,9 +218,9 @@ class BodySampleGuard:
                 self._process(sample, now)
             return self._result(now)
         except Exception:  # defensive: whatever went wrong, the loop gets "not usable", not a raise
-            self._reject("invalid")
+            self._reject(DropReason.INVALID)
             self.reset()
-            return BodyGuardResult(None, "lost", None, None, 0, self._dropped_snapshot(), "invalid")
+            return BodyGuardResult(None, "lost", None, None, 0, self._dropped_snapshot(), DropReason.INVALID)
 
     # -- per sample ---------------------------------------------------------------------------
 
@@ -246,10 +247,10 @@ class BodySampleGuard:
             self._reject(rejected.reason)
             return
         except Exception:  # a sample of the wrong shape, a property that raises, ...
-            self._reject("invalid")
+            self._reject(DropReason.INVALID)
             return
         if candidate.receive_time_s < self._newest_time_s:
-            self._reject("out_of_order")  # never act on a backlog
+            self._reject(DropReason.OUT_OF_ORDER)  # never act on a backlog
             return
         self._ever_valid = True
         # The time that widens the jump allowance counts from the last valid frame *received*, not
@@ -262,7 +263,7 @@ class BodySampleGuard:
             if self._within_jump(reference, candidate, candidate.receive_time_s - previous_time_s):
                 self._accept(candidate)
             else:
-                self._reject("jump")
+                self._reject(DropReason.JUMP)
             return
         self._acquire(candidate, now_s)
 
@@ -283,21 +284,21 @@ class BodySampleGuard:
             and type(frame) is not int
             and (isinstance(frame, bool | np.bool_) or not isinstance(frame, numbers.Integral))
         ):
-            raise SampleRejected("invalid")
+            raise SampleRejected(DropReason.INVALID)
         frame_number = None if frame is None else int(frame)
         if receive_time_s > now_s + FUTURE_TOLERANCE_S:
-            raise SampleRejected("future_stamp")
+            raise SampleRejected(DropReason.FUTURE_STAMP)
         for value in position_floats:
             if not abs(value) <= POSITION_LIMIT_M:
-                raise SampleRejected("out_of_range")
+                raise SampleRejected(DropReason.OUT_OF_RANGE)
         if norm(position) > POSITION_LIMIT_M:
-            raise SampleRejected("out_of_range")
+            raise SampleRejected(DropReason.OUT_OF_RANGE)
         for value in quat_floats:
             if not abs(value) <= _QUAT_COEFFICIENT_LIMIT:
-                raise SampleRejected("quat_norm")
+                raise SampleRejected(DropReason.QUAT_NORM)
         quat_norm = norm(quat)
         if not abs(quat_norm - 1.0) <= self._safety.quat_norm_tolerance:
-            raise SampleRejected("quat_norm")
+            raise SampleRejected(DropReason.QUAT_NORM)
         return PoseSample(frozen(position), quat / quat_norm, receive_time_s, device_time_s, frame_number)
 
     def _tracking(self, now_s: float) -> bool:
@@ -345,7 +346,7 @@ class BodySampleGuard:
         self._run_length = 0
         self._last_rejection = None
 
-    def _reject(self, reason: str) -> None:
+    def _reject(self, reason: DropReason) -> None:
         self._dropped[reason] = self._dropped.get(reason, 0) + 1
         self._dropped_view = None
         self._last_rejection = reason

@@ -20,6 +20,7 @@ import numpy as np
 
 from adapters.base import BodyPoseSource, JoystickSource, PoseSample
 from adapters.joystick_mapping import JoystickMappingConfig, joystick_velocity_from_floats
+from common.reasons import DropReason, Health, InputProblem, Source, health_problem
 from common.rotations import RigidPose, Vec3, quat_to_matrix
 from daemon.config.safety import AgeLimits, SafetyConfig
 from daemon.sense.input_guard import (
@@ -30,16 +31,20 @@ from daemon.sense.input_guard import (
     JoystickSampleGuard,
 )
 
-_JOYSTICK_REASONS = {"decelerate": "joystick_stale", "zero": "joystick_stale", "lost": "joystick_lost"}
+_JOYSTICK_REASONS = {
+    "decelerate": InputProblem.JOYSTICK_STALE,
+    "zero": InputProblem.JOYSTICK_STALE,
+    "lost": InputProblem.JOYSTICK_LOST,
+}
 _HEALTH_TEXT_LIMIT = 64  # a health report is a short word
 _DROP_REASON_LIMIT = 120  # a drop reason may name the field and the problem
-_BODY_PROBLEM_BY_STATE: dict[str, str | None] = {
+_BODY_PROBLEM_BY_STATE: dict[str, InputProblem | None] = {
     "fresh": None,
-    "decelerate": "body_stale",
-    "zero": "body_stale",
-    "lost": "body_lost",
-    "acquiring": "body_acquiring",
-    "missing": "body_missing",
+    "decelerate": InputProblem.BODY_STALE,
+    "zero": InputProblem.BODY_STALE,
+    "lost": InputProblem.BODY_LOST,
+    "acquiring": InputProblem.BODY_ACQUIRING,
+    "missing": InputProblem.BODY_MISSING,
 }
 # Texts and tuples built once per distinct value, not per tick (the state message and the gate ask
 # every tick). Bounded: a health text is the adapter's, and an odd adapter could vary it forever.
@@ -108,14 +113,14 @@ class InputFrame:
         if health is not None:
             problem = _body_problem_by_health.get(health)
             if problem is None:
-                problem = f"body_{health}"
+                problem = health_problem(Source.BODY, health)
                 if len(_body_problem_by_health) < _CACHE_LIMIT:
                     _body_problem_by_health[health] = problem
             return problem
         state = self.body.state
         if state in _BODY_PROBLEM_BY_STATE:
             return _BODY_PROBLEM_BY_STATE[state]
-        return f"body_{state}"
+        return health_problem(Source.BODY, state)  # a state without its own word (none today)
 
     @property
     def joystick_problem(self) -> str | None:
@@ -124,7 +129,7 @@ class InputFrame:
         moves and has aged (``joystick_stale``, then ``joystick_lost``); None while it is usable."""
         joystick = self.joystick
         if joystick.state == "unhealthy":
-            return f"joystick_{joystick.health}"
+            return health_problem(Source.JOYSTICK, joystick.health)
         return _JOYSTICK_REASONS.get(joystick.state)
 
     @property
@@ -148,7 +153,7 @@ class InputFrame:
         if joystick_problem is not None:
             reasons.append(joystick_problem)
         elif joystick.needs_rest and not joystick.raw_at_rest:
-            reasons.append("joystick_needs_rest")
+            reasons.append(InputProblem.JOYSTICK_NEEDS_REST)
         result = tuple(reasons)
         if len(_reasons_by_key) < _CACHE_LIMIT:
             _reasons_by_key[key] = result
@@ -188,13 +193,15 @@ def _frozen_zero() -> np.ndarray:
     return _frozen(np.zeros(3))
 
 
-def _health_text(health: object, limit: int = _HEALTH_TEXT_LIMIT) -> str | None:
+def _health_text(
+    health: object, limit: int = _HEALTH_TEXT_LIMIT, unknown: str = Health.UNKNOWN
+) -> str | None:
     """An adapter's health report (or drop reason) as short printable text for the state message
     (never trusted to be one: a report that could not be encoded would cost the state)."""
     if health is None:
         return None
     text = "".join(c if c.isprintable() and c.isascii() else "?" for c in str(health))
-    return text[:limit] or "unknown"
+    return text[:limit] or unknown
 
 
 def adapter_dropped(source: object) -> int:
@@ -209,9 +216,9 @@ def adapter_drop_reason(source: object) -> str:
     """The adapter's ``last_drop_reason`` as printable text; ``unknown`` if it gives none."""
     try:
         reason = getattr(source, "last_drop_reason", None)
-        return _health_text(reason, _DROP_REASON_LIMIT) or "unknown"
+        return _health_text(reason, _DROP_REASON_LIMIT, DropReason.UNKNOWN) or DropReason.UNKNOWN
     except Exception:  # a property that raises: the drop still counts, its reason is unknown
-        return "unknown"
+        return DropReason.UNKNOWN
 
 
 class LastDropReason:

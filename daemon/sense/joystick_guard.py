@@ -21,6 +21,7 @@ import numpy as np
 from adapters.base import JoystickSample
 from adapters.joystick_mapping import values_at_rest
 from common.arrays import FloatArray
+from common.reasons import DropReason
 from daemon.config.safety import AgeLimits, SafetyConfig
 from daemon.sense.body_guard import (
     FUTURE_TOLERANCE_S,
@@ -33,7 +34,13 @@ from daemon.sense.body_guard import (
 
 JoystickState = Literal["missing", "at_rest", "fresh", "decelerate", "zero", "lost", "unhealthy"]
 
-JOYSTICK_DROP_REASONS = ("non_finite", "out_of_range", "future_stamp", "out_of_order", "invalid")
+JOYSTICK_DROP_REASONS = (
+    DropReason.NON_FINITE,
+    DropReason.OUT_OF_RANGE,
+    DropReason.FUTURE_STAMP,
+    DropReason.OUT_OF_ORDER,
+    DropReason.INVALID,
+)
 """Keys of :attr:`JoystickGuardResult.dropped` (all present from the start, at 0)."""
 
 MAX_BUTTONS = 64
@@ -74,14 +81,14 @@ def _buttons(values: object) -> tuple[bool, ...]:
     if type(values) is tuple and len(values) <= MAX_BUTTONS and all(type(value) is bool for value in values):
         return values  # the common case, already what the loop below would build
     if not isinstance(values, Sequence) or isinstance(values, str | bytes) or len(values) > MAX_BUTTONS:
-        raise SampleRejected("invalid")
+        raise SampleRejected(DropReason.INVALID)
     pressed: list[bool] = []
     for value in values:
         # A bool, or the 0 / 1 a HID report gives; anything else means a garbled report.
         if isinstance(value, bool | np.bool_) or (isinstance(value, numbers.Integral) and value in (0, 1)):
             pressed.append(bool(value))
         else:
-            raise SampleRejected("invalid")
+            raise SampleRejected(DropReason.INVALID)
     return tuple(pressed)
 
 
@@ -101,7 +108,7 @@ class JoystickSampleGuard:
         self._limit = safety.joystick_limit
         self._limits = age_limits
         self._deadband = deadband
-        self._dropped = dict.fromkeys(JOYSTICK_DROP_REASONS, 0)
+        self._dropped: dict[str, int] = dict.fromkeys(JOYSTICK_DROP_REASONS, 0)
         self._dropped_view: Mapping[str, int] | None = None  # the counters' snapshot until the next drop
         self._zero = frozen(np.zeros(3))  # the unusable deflection (read-only, so one serves every tick)
         self._last_seen: object = None
@@ -124,7 +131,7 @@ class JoystickSampleGuard:
                 self._process(sample, now)
             return self._result(health, now)
         except Exception:  # defensive: never an exception into the loop; gate and stop instead
-            self._dropped["invalid"] += 1
+            self._dropped[DropReason.INVALID] += 1
             self._dropped_view = None
             self._needs_rest = True
             return JoystickGuardResult(
@@ -147,18 +154,18 @@ class JoystickSampleGuard:
             receive_time_s = real_number(getattr(sample, "receive_time_s"))  # noqa: B009
             buttons = _buttons(getattr(sample, "buttons", ()))
             if receive_time_s > now_s + FUTURE_TOLERANCE_S:
-                raise SampleRejected("future_stamp")
+                raise SampleRejected(DropReason.FUTURE_STAMP)
             for value in deflection_floats:
                 if not abs(value) <= self._limit:
-                    raise SampleRejected("out_of_range")
+                    raise SampleRejected(DropReason.OUT_OF_RANGE)
             if receive_time_s < self._receive_time_s:
-                raise SampleRejected("out_of_order")  # an old report must not replace a newer one
+                raise SampleRejected(DropReason.OUT_OF_ORDER)  # an old report must not replace a newer one
         except SampleRejected as rejected:
             self._dropped[rejected.reason] += 1
             self._dropped_view = None
             return
         except Exception:
-            self._dropped["invalid"] += 1
+            self._dropped[DropReason.INVALID] += 1
             self._dropped_view = None
             return
         self._deflection = frozen(deflection)

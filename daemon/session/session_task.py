@@ -34,6 +34,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import ValidationError
 
+from common.reasons import StopReason
 from daemon.config.models import Config
 from daemon.session.manifest import Attempt, Manifest, ManifestError, TrialEntry
 from daemon.task.targets import trial_targets
@@ -230,7 +231,7 @@ class SessionTask:
         manifest.gain_m_s = self.gain_m_s
         manifest.familiarisation.status = "complete"
         manifest.familiarisation.end_s = now_s
-        control.stop("familiarisation_done")
+        control.stop(StopReason.FAMILIARISATION_DONE)
         self._phase = "rest"
         self._event("gain", f"kept {self.gain_m_s:g} m/s", now_s)
         self._event("familiarisation", f"end: gain {self.gain_m_s:g} m/s kept", now_s)
@@ -308,7 +309,7 @@ class SessionTask:
         attempt = entry.attempts[-1]
         entry.end_attempt("complete", now_s)
         self.manifest.last_finished = entry.index
-        control.stop("trial_done")
+        control.stop(StopReason.TRIAL_DONE)
         self._event(
             "trial", f"end {entry.index} {entry.name}: {attempt.targets_reached} targets, complete", now_s
         )
@@ -323,7 +324,7 @@ class SessionTask:
         entry = self._entry()
         attempt = entry.attempts[-1]
         entry.end_attempt("aborted", now_s)
-        control.stop("trial_aborted")
+        control.stop(StopReason.TRIAL_ABORTED)
         kept = ", the trial stays complete (a redo)" if entry.status == "complete" else ""
         self._event(
             "trial", f"abort {entry.index} {entry.name} after {attempt.targets_reached} targets{kept}", now_s
