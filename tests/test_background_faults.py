@@ -11,6 +11,8 @@ import pytest
 from daemon.decide import background_faults
 from daemon.decide.background_faults import BackgroundFaults
 
+pytestmark = pytest.mark.realtime  # threads, each joined within a wall-time bound
+
 
 class RecordingHook:
     """Stands in for an earlier custom ``threading.excepthook`` (and keeps pytest's out of the way)."""

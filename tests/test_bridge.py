@@ -381,6 +381,7 @@ def test_run_bridge_refuses_bad_setups_before_opening_anything(
     assert run_bridge(config, slot, name, rate_hz, stop=lambda: True) == EXIT_CONFIG
 
 
+@pytest.mark.realtime  # a socket held open
 def test_run_bridge_fails_cleanly_when_zenoh_cannot_listen() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
         taken.bind(("127.0.0.1", 0))
@@ -405,6 +406,7 @@ def daemon_session() -> Iterator[tuple[Any, int]]:
     session.close()
 
 
+@pytest.mark.realtime  # a Zenoh session, waits in wall time
 def test_joystick_samples_over_zenoh(daemon_session: tuple[Any, int], clock: SimulatedClock) -> None:
     import zenoh
 
@@ -448,6 +450,7 @@ def z_up(body: FakeRigidBody) -> tuple[np.ndarray, np.ndarray]:
     return np.array([x, -z, y]), np.array([qx, -qz, qy, qw]) / math.sqrt(qx**2 + qy**2 + qz**2 + qw**2)
 
 
+@pytest.mark.realtime  # a bridge process over Zenoh
 def test_natnet_bridge_process_to_daemon(
     daemon_session: tuple[Any, int], clock: SimulatedClock, tmp_path: Path
 ) -> None:

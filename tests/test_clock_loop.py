@@ -207,6 +207,7 @@ def test_simulated_clock_jumps_forward_only_and_yields() -> None:
     assert clock.now() == 7.0
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("spin_s", [0.0, 0.0005, 0.005])
 def test_monotonic_sleep_until_returns_at_or_after_its_deadline(spin_s: float) -> None:
     clock = MonotonicClock(spin_s=spin_s)
@@ -231,6 +232,7 @@ def test_monotonic_clock_rejects_a_negative_spin() -> None:
         MonotonicClock(spin_s=-0.001)
 
 
+@pytest.mark.realtime
 def test_real_time_loop_ticks_are_never_early() -> None:
     clock = MonotonicClock()
     starts: list[float] = []

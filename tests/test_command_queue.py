@@ -53,6 +53,7 @@ def test_wait_without_an_answer_returns_none() -> None:
     assert request.reply is None
 
 
+@pytest.mark.realtime  # a thread, a bounded wait
 def test_the_loop_thread_answer_wakes_the_waiting_submitter() -> None:
     queue = CommandQueue()
     request = queue.submit("arm", origin="zenoh")
@@ -67,6 +68,7 @@ def test_the_loop_thread_answer_wakes_the_waiting_submitter() -> None:
     thread.join()
 
 
+@pytest.mark.realtime  # threads
 def test_concurrent_submitters_lose_and_duplicate_nothing() -> None:
     queue = CommandQueue(max_pending=10_000)
     threads_n, per_thread = 8, 200

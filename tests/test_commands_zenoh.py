@@ -47,7 +47,7 @@ from protocol.keys import COMMANDS, Keys
 from protocol.schemas import message_schemas
 from protocol.state import StateMessage, encode_state
 
-pytestmark = pytest.mark.slow  # Zenoh sessions
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # Zenoh sessions
 
 zenoh = pytest.importorskip("zenoh")
 

@@ -206,6 +206,7 @@ def test_every_problem_of_a_file_is_reported_at_once(tmp_path: Path) -> None:
     assert all(str(error.value).splitlines()[i].startswith(f"{path}: ") for i in range(3))
 
 
+@pytest.mark.realtime  # a child process
 @pytest.mark.slow
 def test_installed_console_script_rejects_a_bad_config(tmp_path: Path) -> None:
     path = write(tmp_path, "control:\n  mode: telepathy\n")

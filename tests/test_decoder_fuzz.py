@@ -674,6 +674,7 @@ def command_server() -> Iterator[tuple[FakeSession, CommandQueue, CommandServer]
     server.close()
 
 
+@pytest.mark.realtime  # the replier thread, waited for in wall time
 @SOME
 @given(
     name=st.sampled_from(COMMANDS),

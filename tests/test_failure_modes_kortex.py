@@ -51,7 +51,7 @@ from daemon.clock import SimulatedClock
 from daemon.config.loader import ConfigError, parse_config
 from daemon.decide.watchdog import THREAD_NAME, LoopWatchdog
 
-pytestmark = pytest.mark.slow  # loop and watchdog threads against the Kortex stand-in
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # loop and watchdog threads against the Kortex stand-in
 
 STEP_S = 0.010  # one control tick at 100 Hz
 GEN3 = RobotDescription(

@@ -217,6 +217,7 @@ COERCED_HEADSET_FIELDS: list[tuple[str, Any]] = [
 ]
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 def test_fm_headset_coerced_types_are_dropped_counted_named_and_logged(
     source: HoloLensBodySource, headset: FakeHeadset, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -237,6 +238,7 @@ def test_fm_headset_coerced_types_are_dropped_counted_named_and_logged(
     assert source.last_drop_reason == "wrong_type:schema_version"
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 def test_fm_headset_drop_log_is_rate_limited_and_accounts_for_every_drop(
     source: HoloLensBodySource,
     headset: FakeHeadset,
@@ -285,6 +287,7 @@ def assert_is_the_unity_head(sample: Any) -> None:
     assert_allclose(quat_to_matrix(sample.quat_xyzw), expected, atol=1e-6)
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 def test_fm_unity_json_utility_message_is_accepted_and_converted(
     source: HoloLensBodySource, headset: FakeHeadset, clock: SimulatedClock
 ) -> None:
@@ -305,6 +308,7 @@ def test_fm_unity_json_utility_message_is_accepted_and_converted(
     assert source.relocalizations == 1 and source.health(clock.now()) == "relocalized"
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 def test_fm_the_fake_headset_in_unity_dialect_is_accepted(endpoint: str, source: HoloLensBodySource) -> None:
     with FakeHeadset(
         connect=[endpoint], key_prefix=PREFIX, json_utility=True, clock=lambda: 1234.5678
@@ -376,6 +380,7 @@ def test_drop_reasons_are_short_machine_words(payload: bytes, reason: str) -> No
 # -- the daemon on a Unity headset: arming needs the liveliness token ----------------------------------
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 def test_fm_arming_on_a_unity_headset_needs_its_liveliness_token(endpoint: str) -> None:
     with (
         LoopRun.start(HeadsetRig.config(endpoint)) as run,
@@ -425,6 +430,7 @@ def bridge_sources(context: AdapterContext) -> Iterator[tuple[BridgedBodySource,
     joystick.close()
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 def test_fm_bridge_coerced_types_are_dropped_counted_named_and_logged(
     bridge_sources: tuple[BridgedBodySource, BridgedJoystickSource],
     peer_session: Any,
@@ -497,6 +503,7 @@ class AnsweringLoop:
         self._thread.join(timeout=2.0)
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time, a loop thread
 def test_fm_command_requests_are_strict_and_a_unity_stop_is_a_stop(
     daemon_session: Any, peer_session: Any
 ) -> None:

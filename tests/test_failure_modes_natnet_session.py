@@ -170,6 +170,7 @@ def replies(run: LoopRun) -> list[tuple[float, bool, str | None]]:
     return out
 
 
+@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 @pytest.mark.parametrize("scene", SCENES)
 def test_restart_with_other_ids_never_follows_another_body(scene: str) -> None:
     thorax_id, others = SCENES[scene]
@@ -286,6 +287,7 @@ def wait_resolved(source: NatNetBodySource, after_session: int) -> None:
     )
 
 
+@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_restart_resolves_the_thorax_under_its_new_id(
     motive: FakeMotiveServer, open_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
@@ -306,6 +308,7 @@ def test_restart_resolves_the_thorax_under_its_new_id(
     assert source.health(clock.now()) is None
 
 
+@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_thorax_recreated_under_a_new_id_is_found_without_a_daemon_restart(
     motive: FakeMotiveServer, open_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
@@ -321,6 +324,7 @@ def test_thorax_recreated_under_a_new_id_is_found_without_a_daemon_restart(
     assert source.health(clock.now()) is None  # not "missing" for ever at the old id
 
 
+@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_frame_counter_restart_alone_requests_the_model_list(
     motive: FakeMotiveServer, open_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
@@ -374,6 +378,7 @@ TRIGGERS: dict[str, Callable[[NatNetBodySource, FakeMotiveServer, SimulatedClock
 }
 
 
+@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 @pytest.mark.parametrize("trigger", TRIGGERS)
 def test_no_sample_between_a_session_change_and_the_model_definitions(
     trigger: str,
@@ -403,6 +408,7 @@ def test_no_sample_between_a_session_change_and_the_model_definitions(
     assert_sample_is(source, frame, REASSIGNED[0])
 
 
+@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_a_configured_id_is_used_only_while_it_names_the_same_body(
     motive: FakeMotiveServer, open_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:

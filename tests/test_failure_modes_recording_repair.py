@@ -160,6 +160,7 @@ def killed_run(tmp_path_factory: pytest.TempPathFactory) -> KilledRun:
     return KilledRun(copy, last.t, killed_at_s, flush_s)
 
 
+@pytest.mark.realtime  # a bodylink process on the real clock, killed
 def test_fm19_a_killed_run_is_repaired_for_the_default_reader(
     killed_run: KilledRun, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -197,6 +197,7 @@ class RealClockRun:
         return stopped_s
 
 
+@pytest.mark.realtime  # a real-clock loop thread, a real stall
 def test_a_stall_while_disarmed_is_counted_not_a_fault_and_the_daemon_arms_afterwards(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -228,6 +229,7 @@ def test_a_stall_while_disarmed_is_counted_not_a_fault_and_the_daemon_arms_after
     assert all(not np.any(state.joint_velocity_command) for state in states)
 
 
+@pytest.mark.realtime  # a real-clock loop thread, a real stall
 @pytest.mark.parametrize("status", ["armed", "stopping"])
 def test_a_stall_while_armed_or_stopping_is_the_fault_watchdog_expired(status: str) -> None:
     with RealClockRun(status) as run:
@@ -336,6 +338,7 @@ def largest_step_rad_s(commands: np.ndarray) -> float:
     return float(np.max(np.abs(np.diff(commands, axis=0)))) if len(commands) > 1 else 0.0
 
 
+@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_a_stale_body_stop_ramps_to_exactly_zero_at_the_zero_deadline_without_a_step(
     motive: FakeMotiveServer,
 ) -> None:

@@ -357,6 +357,7 @@ def test_fm10_a_bound_error_names_the_whole_allowed_range(
     assert "150" in line and "allowed: 0.0 < value <= 0.5" in line, line
 
 
+@pytest.mark.realtime  # a bodylink process
 def test_fm10_bodylink_run_refuses_a_bad_config(tmp_path: Path) -> None:
     """The installed command, two problems in one file: both named in one go, nothing started."""
     path = write_config(
@@ -638,6 +639,7 @@ class BlockingBody:
         return self.inner.health(now_s)
 
 
+@pytest.mark.realtime  # real clock: a 1 s block, the watchdog thread
 def test_fm14_blocked_loop_is_stopped_by_the_watchdog() -> None:
     """Real clock: the loop blocks 1 s inside a body read; the watchdog thread stops the arm."""
     config = loopback_config(
@@ -763,6 +765,7 @@ def robot_failure_run(kind: str, rearm: bool) -> RobotFailureRun:
     return RobotFailureRun(run, robot, wall, replies)
 
 
+@pytest.mark.realtime  # the bounded stop() is timed in wall time
 @pytest.mark.parametrize("kind", list(ROBOT_FAILURES))
 def test_fm15_robot_error_faults_with_a_bounded_stop(kind: str) -> None:
     outcome = robot_failure_run(kind, rearm=False)
@@ -801,6 +804,7 @@ def test_fm15_robot_error_faults_with_a_bounded_stop(kind: str) -> None:
     assert not outcome.robot.active_command_rad_s.any()
 
 
+@pytest.mark.realtime  # the bounded stop() thread gives up in wall time
 @pytest.mark.parametrize(
     "kind",
     [
@@ -851,6 +855,7 @@ def start_daemon(folder: Path, name: str, **sections: Any) -> LiveDaemon:
     return LiveDaemon(daemon, parse_config(document), config_path, record_path)
 
 
+@pytest.mark.realtime  # a bodylink process on the real clock, signals
 def test_fm16_sigterm_mid_motion_is_a_clean_stop(tmp_path: Path) -> None:
     live = start_daemon(tmp_path, "sigterm")  # the participant arms at 0.3 s
     try:
@@ -877,6 +882,7 @@ def test_fm16_sigterm_mid_motion_is_a_clean_stop(tmp_path: Path) -> None:
     assert "armed -> stopping: shutdown" in details and "stopping -> disarmed: stopped:shutdown" in details
 
 
+@pytest.mark.realtime  # a bodylink process on the real clock, signals
 def test_fm16_second_signal_stops_at_once(tmp_path: Path) -> None:
     # A slow controlled stop (a second from cap speed), so that the second signal lands in its ramp.
     live = start_daemon(tmp_path, "twice", safety={"stop_deceleration_rad_s2": 0.25})
@@ -921,6 +927,7 @@ def test_fm16_second_request_sends_zero_and_records_the_stop(second_after_s: flo
     assert not any(last.joint_velocity_command)
 
 
+@pytest.mark.realtime  # a bodylink process on the real clock, signals
 def test_fm16_signals_during_teardown_do_not_kill_the_daemon(tmp_path: Path) -> None:
     """systemd (or an impatient operator) repeats SIGTERM while the daemon is already shutting down."""
     live = start_daemon(tmp_path, "teardown")
@@ -980,6 +987,7 @@ async def _dying_task() -> None:
 
 
 # The daemon's thread hook chains to pytest's, which warns about the (intended) thread death too.
+@pytest.mark.realtime  # a device thread that dies, joined in wall time
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 @pytest.mark.parametrize("kind", ["device_thread", "asyncio_task"])
 def test_fm17_background_death_is_a_fault_and_a_controlled_stop(
@@ -1135,6 +1143,7 @@ def real_clock_stale_delay(wall: WallClock | None) -> tuple[float, list[str]]:
     return stale.t - last_report_s, [b for a, b in zip([None, *statuses], statuses, strict=False) if a != b]
 
 
+@pytest.mark.realtime  # real clock
 def test_fm18_real_clock_timeouts_ignore_wall_jumps(monkeypatch: pytest.MonkeyPatch) -> None:
     decelerate_s = Config().inputs.joystick_age_limits.decelerate_s
     reference_s, reference_statuses = real_clock_stale_delay(None)
@@ -1170,6 +1179,7 @@ def record_info(path: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, st
     return code, capsys.readouterr().out
 
 
+@pytest.mark.realtime  # a bodylink process
 def test_fm19_damaged_daemon_recording_is_read_to_the_first_bad_record(
     tmp_path: Path, daemon_recording: tuple[Path, list[StateMessage]], capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -1279,6 +1289,7 @@ def killed_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[KilledDa
     yield KilledDaemon(folder, live.config, live.config_path, last, copy)
 
 
+@pytest.mark.realtime  # a bodylink process on the real clock, killed
 def test_fm19_sigkill_keeps_the_recording_up_to_one_flush_interval(killed_daemon: KilledDaemon) -> None:
     read = read_recording(killed_daemon.recording)
     assert not read.complete and read.error is not None and "not closed" in read.error
@@ -1293,6 +1304,7 @@ def test_fm19_sigkill_keeps_the_recording_up_to_one_flush_interval(killed_daemon
     assert read.states[-1].t >= killed_daemon.last_state_seen.t - flush_s - 0.1
 
 
+@pytest.mark.realtime  # bodylink processes on the real clock
 def test_fm20_restart_after_sigkill_starts_disarmed(killed_daemon: KilledDaemon) -> None:
     import zenoh
 

@@ -37,7 +37,7 @@ from protocol.headset import (
     headset_pose_schema,
 )
 
-pytestmark = pytest.mark.slow  # Zenoh sessions
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # Zenoh sessions
 
 zenoh = pytest.importorskip("zenoh")
 

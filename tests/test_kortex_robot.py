@@ -32,6 +32,8 @@ from adapters.kinova.kortex_robot import InvalidCommandError, KortexRobot, creat
 from adapters.registry import AdapterContext
 from daemon.clock import SimulatedClock
 
+pytestmark = pytest.mark.realtime  # the keep-alive threads, waited for in wall time at every step
+
 INF = math.inf
 # Gen3 7-DOF limits from the project's robot facts: continuous joints have infinite limits.
 GEN3 = RobotDescription(

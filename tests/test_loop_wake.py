@@ -19,7 +19,7 @@ from daemon.clock import MonotonicClock
 from daemon.loop import run_fixed_rate
 from daemon.wake_timer import WakeTimer, open_wake_timer
 
-pytestmark = pytest.mark.slow  # real-clock wake-ups
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # real-clock wake-ups
 
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="timerfd is Linux's")
 

@@ -32,6 +32,8 @@ from adapters.registry import AdapterContext
 from common.rotations import axis_angle_to_matrix, quat_to_matrix
 from daemon.clock import SimulatedClock
 
+pytestmark = pytest.mark.realtime  # a fake Motive over UDP, every delivery waited for in wall time
+
 VERSIONS = (NatNetVersion(3, 1), NatNetVersion(4, 0), NatNetVersion(4, 1))
 
 

@@ -43,7 +43,7 @@ from daemon.runtime import Daemon
 from protocol.keys import Keys
 from protocol.state import StateMessage, decode_state
 
-pytestmark = pytest.mark.slow  # a trial over UDP
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # a trial over UDP
 
 zenoh = pytest.importorskip("zenoh")
 

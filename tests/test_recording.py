@@ -249,6 +249,7 @@ def test_a_crash_loses_at_most_the_last_flush_interval(tmp_path: Path) -> None:
     assert read_recording(path).complete
 
 
+@pytest.mark.realtime  # a child process on the real clock, killed
 @pytest.mark.slow
 def test_kill_9_keeps_everything_older_than_one_interval(tmp_path: Path) -> None:
     """A real process killed with SIGKILL while it records on the real monotonic clock.

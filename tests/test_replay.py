@@ -188,6 +188,7 @@ def test_the_recording_opens_in_the_mcap_library_with_a_json_schema_per_channel(
     assert set(run["software"]) >= {"bodylink", "numpy", "pin", "python"}
 
 
+@pytest.mark.realtime  # a bodylink process on the real clock
 def test_a_real_clock_run_of_the_cli_replays_bit_for_bit(tmp_path: Path) -> None:
     config_path = tmp_path / "real.yaml"
     recording = tmp_path / "real.mcap"

@@ -47,7 +47,7 @@ from adapters.base import (
 )
 from daemon.sense.input_frame import adapter_drop_reason, adapter_dropped
 
-pytestmark = pytest.mark.slow  # loopback UDP and Zenoh sessions
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # loopback UDP and Zenoh sessions
 
 HEALTH_LIMIT = 64  # daemon.sense.input_frame keeps this much of a health report
 DROP_REASON_LIMIT = 120

@@ -38,7 +38,7 @@ from daemon.record import read_recording
 from daemon.session.manifest import MANIFEST_NAME, new_manifest, read_manifest, write_manifest
 from protocol.session import SessionMessage, decode_session
 
-pytestmark = pytest.mark.slow  # bodylink processes over Zenoh
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # bodylink processes over Zenoh
 
 REPO = Path(__file__).resolve().parent.parent
 BODYLINK = Path(sys.executable).parent / "bodylink"  # the installed console script, as a lab runs it

@@ -249,6 +249,7 @@ def test_reconnection_is_rate_limited_and_never_revives_the_old_value(rig: Rig) 
 # ---------------------------------------------------------------- the reader thread
 
 
+@pytest.mark.realtime  # the reader thread
 def test_thread_reads_reports_end_to_end(threaded: Rig) -> None:
     assert isinstance(threaded.source, JoystickSource)
     threaded.device.send(
@@ -263,6 +264,7 @@ def test_thread_reads_reports_end_to_end(threaded: Rig) -> None:
     assert threaded.source.health(threaded.now()) is None
 
 
+@pytest.mark.realtime  # the reader thread
 def test_thread_keeps_up_with_bursts(threaded: Rig) -> None:
     for burst in range(20):  # 1000 reports in bursts the kernel's queue holds
         threaded.device.send(*[translation_report(0, (50 * burst + i) % 350, 0) for i in range(50)])
@@ -274,6 +276,7 @@ def test_thread_keeps_up_with_bursts(threaded: Rig) -> None:
     assert_allclose(sample.deflection, [0.0, -(999 % 350) / 350, 0.0])
 
 
+@pytest.mark.realtime  # the reader thread
 def test_thread_unplug_mid_motion_then_stuck_is_not_reported(threaded: Rig) -> None:
     threaded.device.send(translation_report(0, 0, -350))
     wait_until(lambda: threaded.source.reports_processed >= 1, "the reader thread", poll_s=0.001)
@@ -288,6 +291,7 @@ def test_thread_unplug_mid_motion_then_stuck_is_not_reported(threaded: Rig) -> N
     assert threaded.source.latest(threaded.now()) is None
 
 
+@pytest.mark.realtime  # the reader thread
 def test_close_stops_the_thread_and_closes_the_device(threaded: Rig) -> None:
     threaded.source.close()
     threaded.source.close()
@@ -360,6 +364,7 @@ def test_real_discovery_needs_libhidapi_and_says_how_to_install_it() -> None:
         source.close()
 
 
+@pytest.mark.realtime  # a child process
 @pytest.mark.slow
 def test_importing_the_adapter_does_not_import_the_vendor_library() -> None:
     code = (

@@ -37,7 +37,7 @@ from daemon.runtime import Daemon
 from daemon.task.targets import trial_targets
 from protocol.state import StateMessage, decode_state
 
-pytestmark = pytest.mark.slow  # Zenoh sessions
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # Zenoh sessions
 
 zenoh = pytest.importorskip("zenoh")
 

@@ -137,6 +137,7 @@ def test_send_errors_are_counted_and_logged_once(caplog: pytest.LogCaptureFixtur
     assert len([record for record in caplog.records if record.name == "bodylink.systemd"]) == 1
 
 
+@pytest.mark.realtime  # a bound in wall time
 def test_a_full_receive_queue_never_blocks(receiver_path: tuple[Receiver, str]) -> None:
     receiver, path = receiver_path
     notifier = SystemdNotifier.from_environment({"NOTIFY_SOCKET": path})
@@ -244,6 +245,7 @@ def test_safety_relevant_lines_are_explained() -> None:
         assert any(line.startswith("# ") for line in paragraph), f"{key} has no comment"
 
 
+@pytest.mark.realtime  # a child process
 def test_systemd_analyze_verify(tmp_path: Path) -> None:
     analyze = shutil.which("systemd-analyze")
     if analyze is None:

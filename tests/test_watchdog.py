@@ -160,6 +160,7 @@ def test_rejects_bad_parameters() -> None:
 # -- the thread --------------------------------------------------------------------------------
 
 
+@pytest.mark.realtime  # the watchdog thread, waited for in wall time
 def test_thread_trips_a_loop_that_never_ticks_and_survives_on_expire_errors() -> None:
     clock = FakeTime(10.0)
     expirations = Expirations(raise_error=True)
@@ -182,6 +183,7 @@ def test_thread_trips_a_loop_that_never_ticks_and_survives_on_expire_errors() ->
     assert watchdog.stop()  # idempotent
 
 
+@pytest.mark.realtime  # the watchdog thread
 def test_start_twice_is_refused_and_restart_after_stop_works() -> None:
     watchdog = LoopWatchdog(0.1, lambda _: None, now_s=FakeTime())
     watchdog.start()
@@ -196,6 +198,7 @@ def test_start_twice_is_refused_and_restart_after_stop_works() -> None:
     assert not watchdog.running
 
 
+@pytest.mark.realtime  # real clock
 def test_real_clock_kicked_loop_is_quiet_and_a_stalled_one_is_stopped() -> None:
     expirations = Expirations()
     watchdog = LoopWatchdog(0.25, expirations, poll_s=0.005)
@@ -213,6 +216,7 @@ def test_real_clock_kicked_loop_is_quiet_and_a_stalled_one_is_stopped() -> None:
         watchdog.stop()
 
 
+@pytest.mark.realtime  # a thread that hangs, bounds in wall time
 def test_a_hanging_stop_does_not_hold_the_watchdog() -> None:
     """The daemon's on_expire: a bounded robot.stop(); a hung one is abandoned, the thread goes on."""
     release = threading.Event()
@@ -242,6 +246,7 @@ def test_a_hanging_stop_does_not_hold_the_watchdog() -> None:
 # -- bounded calls -----------------------------------------------------------------------------
 
 
+@pytest.mark.realtime  # a thread, a wall-time bound
 def test_bounded_call_that_returns() -> None:
     calls: list[str] = []
     outcome = call_with_timeout(lambda: calls.append(threading.current_thread().name), 1.0, "robot.stop")
@@ -251,6 +256,7 @@ def test_bounded_call_that_returns() -> None:
     assert "done" in outcome.describe()
 
 
+@pytest.mark.realtime  # a thread, a wall-time bound
 def test_bounded_call_that_raises_is_caught_and_logged(caplog: pytest.LogCaptureFixture) -> None:
     def fail() -> None:
         raise ConnectionError("arm unreachable")
@@ -264,6 +270,7 @@ def test_bounded_call_that_raises_is_caught_and_logged(caplog: pytest.LogCapture
     assert logged and "Traceback" in caplog.text and "arm unreachable" in caplog.text
 
 
+@pytest.mark.realtime  # a thread that hangs, bounds in wall time
 def test_bounded_call_that_hangs_returns_in_time(caplog: pytest.LogCaptureFixture) -> None:
     release = threading.Event()
     finished = threading.Event()

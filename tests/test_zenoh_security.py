@@ -182,6 +182,7 @@ def auth_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Fake
         daemon.session.close()
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 def test_valid_credentials_command_and_publish(auth_daemon: tuple[FakeDaemon, Any], tmp_path: Path) -> None:
     daemon, _ = auth_daemon
     headset = open_peer(daemon.endpoint, client_security(tmp_path, "headset", PASSWORDS["headset"]))
@@ -194,6 +195,7 @@ def test_valid_credentials_command_and_publish(auth_daemon: tuple[FakeDaemon, An
         headset.close()
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 @pytest.mark.parametrize(
     ("user", "password"),
     [(None, None), ("headset", "wrong-secret"), ("intruder", "hs-secret")],
@@ -214,6 +216,7 @@ def test_unauthenticated_peer_is_refused(
         intruder.close()
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 def test_a_refused_client_session_fails_to_open(auth_daemon: tuple[FakeDaemon, Any], tmp_path: Path) -> None:
     # Client mode (the bodylink CLI) needs its one link: a refused one is an error at once.
     daemon, _ = auth_daemon
@@ -223,6 +226,7 @@ def test_a_refused_client_session_fails_to_open(auth_daemon: tuple[FakeDaemon, A
         zenoh.open(peer_config(daemon.endpoint, None, "client"))
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 @pytest.mark.parametrize("mode", ["peer", "client"])
 def test_access_control_decides_who_may_command(tmp_path: Path, mode: str) -> None:
     # A client routes every query and put through the daemon: only the ingress rules stop it. A
@@ -270,6 +274,7 @@ def test_access_control_decides_who_may_command(tmp_path: Path, mode: str) -> No
         daemon.session.close()
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command to make certificates")
 def test_mutual_tls_with_authentication(tmp_path: Path) -> None:
     def run(*args: str) -> None:
@@ -449,6 +454,7 @@ def test_a_refused_key_is_named_and_the_password_is_not_shown(tmp_path: Path) ->
 # -- the real daemon --------------------------------------------------------------------------------
 
 
+@pytest.mark.realtime  # Zenoh sessions, waits in wall time, real clock
 def test_the_daemon_takes_poses_and_commands_only_from_authenticated_peers(tmp_path: Path) -> None:
     """The whole daemon (head mode: the HoloLens is the body source) with zenoh.security on: a headset
     without credentials neither reaches the body source nor arms the arm; with the headset's
