@@ -1,10 +1,10 @@
 """``bodylink run`` end to end on the simulated clock, as a user runs it (the installed console script).
 
 A full trial (30 targets, ~170 s of simulated time) costs about two minutes of CPU on these machines
-(the tick's cost is issue 10's), so the trials here run 10 targets (the same sphere, fewer points;
-the paper's whole trial in every mode is run by a simulated study session, 7 trials of 30 targets:
-see the README's "Study sessions"); the runs start together in one module-scoped fixture and the
-tests only read their outputs.
+(the tick's cost is issue 10's), so the trials here run 4 targets (the same sphere, fewer points: two
+sphere points, each followed by the center; the paper's whole trial in every mode is run by a
+simulated study session, 7 trials of 30 targets: see the README's "Study sessions"); the runs start
+together in one module-scoped fixture and the tests only read their outputs.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from kit.zenoh_loopback import loopback_endpoint
 
 from apps.cli import EXIT_CONFIG, EXIT_FAILURE, main
 
-pytestmark = pytest.mark.slow  # bodylink processes and full simulated trials
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # bodylink processes and full simulated trials
 
 BODYLINK = Path(sys.executable).parent / "bodylink"
 TARGETS = 30  # the default trial: 15 sphere points, each followed by a return to the center
@@ -55,9 +55,9 @@ class Run:
         return f"exit {self.returncode}\n--- stdout (tail)\n{self.stdout[-2000:]}\n--- stderr\n{self.stderr}"
 
 
-# name -> (config document, extra arguments). A trial of 10 targets (the same sphere, fewer points) keeps
+# name -> (config document, extra arguments). A trial of 4 targets (the same sphere, fewer points) keeps
 # the suite's longest fixture within its budget while every mode and both arms run a trial end to end.
-SHORT_SPHERE_TARGETS = 5
+SHORT_SPHERE_TARGETS = 2
 RUNS: dict[str, tuple[dict[str, Any], list[str]]] = {
     "joystick": (
         {"zenoh": {"listen": ["<free>"]}, "task": {"sphere_targets": SHORT_SPHERE_TARGETS}},
