@@ -33,10 +33,13 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
-# One worker: the real-clock tests (signals, subprocess daemons, stalls) keep their deadlines only with
-# the machine's second core free; beside a computing worker one of them missed a 1 s exit bound.
+# Two passes. The deterministic tests (simulated clock, pure code) on two workers, one per core; then
+# the tests marked realtime (real clock, signals, child processes, threads and sockets with deadlines)
+# on one worker, the machine to itself: they keep their deadlines only with a core free (beside a
+# computing worker one of them missed a 1 s exit bound).
 test: $(STAMP) lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 -m "not realtime"
+	$(BIN)/python -m pytest -m realtime
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q
