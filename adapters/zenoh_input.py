@@ -18,7 +18,7 @@ from typing import Any
 
 from adapters.base import AdapterInitError, AdapterUnavailable
 from adapters.registry import AdapterContext
-from protocol.codec import DropKind
+from common.reasons import DropReason
 
 ZENOH_INSTALL_HINT = "needs the Zenoh Python bindings: pip install 'eclipse-zenoh>=1.0,<2'"
 DROP_SUMMARY_INTERVAL_S = 10.0
@@ -37,7 +37,7 @@ def _printable(text: str) -> str:
 class DropLog:
     """The drops of one input source: counted, the newest reason kept, logged at a bounded rate.
 
-    The first drop of each kind (the reason's word before ``:``, :class:`protocol.codec.DropKind`)
+    The first drop of each kind (the reason's word before ``:``, :class:`common.reasons.DropReason`)
     is logged at WARNING at once, with its reason and detail, so a sender that is wrong in a new way
     is named in the log. Every other drop is summed, and at most one WARNING per
     ``summary_interval_s`` gives their count and the newest reason. A sender that is wrong at any
@@ -151,11 +151,11 @@ def payload_callback(
             zbytes = sample.payload
             size = len(zbytes)
             if size > max_payload_bytes:  # reject before copying it out of Zenoh
-                drops.drop(DropKind.OVERSIZED.value, f"payload of {size} bytes exceeds {max_payload_bytes}")
+                drops.drop(DropReason.OVERSIZED, f"payload of {size} bytes exceeds {max_payload_bytes}")
                 return
             handle_payload(zbytes.to_bytes(), receive_time_s)
         except Exception as error:  # a bug: its traceback goes with the first such line
-            drops.drop(DropKind.INTERNAL_ERROR.value, f"{type(error).__name__}: {error}", traceback=True)
+            drops.drop(DropReason.INTERNAL_ERROR, f"{type(error).__name__}: {error}", traceback=True)
 
     return on_sample
 

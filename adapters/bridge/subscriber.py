@@ -29,15 +29,13 @@ from adapters.base import AdapterInitError, JoystickSample, LatestValue, PoseSam
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
 from adapters.registry import AdapterContext
 from adapters.zenoh_input import DropLog, daemon_session, payload_callback, undeclare_quietly
-from protocol.codec import MAX_PAYLOAD_BYTES, DropKind
+from common.reasons import DropReason, Health
+from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.keys import Keys
 from protocol.samples import SampleCodecError, decode_body_sample, decode_joystick_sample
 
 ADAPTER = "zenoh"
 
-NO_BRIDGE = "no_bridge"
-STALE = "stale"
-STUCK = "stuck"
 
 S = TypeVar("S", PoseSample, JoystickSample)
 
@@ -107,7 +105,7 @@ class _BridgedInput(Generic[S]):
     @property
     def last_drop_reason(self) -> str | None:
         """Why the newest rejected payload was dropped (``wrong_type:deflection``, ``invalid_json``,
-        ``oversized``; see :class:`protocol.codec.DropKind`), None before the first drop."""
+        ``oversized``; see :class:`common.reasons.DropReason`), None before the first drop."""
         return self._drops.last_reason
 
     def handle_payload(self, payload: bytes, receive_time_s: float) -> bool:
@@ -126,7 +124,7 @@ class _BridgedInput(Generic[S]):
             self._drops.drop(error.reason, str(error))
             return False
         except ValueError as error:  # the decoded sample did not make a sample (defensive)
-            self._drops.drop(DropKind.BAD_VALUE.value, str(error))
+            self._drops.drop(DropReason.BAD_VALUE, str(error))
             return False
         if received.bridge_health is not None:
             previous = self._mailbox.get()
@@ -170,9 +168,9 @@ class BridgedBodySource(_BridgedInput[PoseSample]):
         """
         last = self._last()
         if last is None:
-            return NO_BRIDGE
+            return Health.NO_BRIDGE
         if now_s - last.sample.receive_time_s > self._config.stale_after_s:
-            return STALE
+            return Health.STALE
         return last.bridge_health
 
     def _parse(self, payload: bytes, receive_time_s: float) -> _Received[PoseSample]:
@@ -210,12 +208,12 @@ class BridgedJoystickSource(_BridgedInput[JoystickSample]):
         """
         last = self._last()
         if last is None:
-            return NO_BRIDGE
+            return Health.NO_BRIDGE
         if last.bridge_health is not None:
             return last.bridge_health
         sample = last.sample
         if np.any(sample.deflection != 0.0) and now_s - sample.receive_time_s > self._config.stale_after_s:
-            return STUCK
+            return Health.STUCK
         return None
 
     def _parse(self, payload: bytes, receive_time_s: float) -> _Received[JoystickSample]:

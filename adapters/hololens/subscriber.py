@@ -34,16 +34,13 @@ from adapters.hololens.frames import head_in_headset_world, tracked_frame_in_wor
 from adapters.registry import AdapterContext
 from adapters.zenoh_input import DropLog, daemon_session, payload_callback, undeclare_quietly
 from common.config_base import TransformConfig
+from common.reasons import DropReason, Health
 from common.rotations import RigidPose
-from protocol.codec import MAX_PAYLOAD_BYTES, DropKind
+from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.headset import HeadsetCodecError, decode_headset_pose
 from protocol.keys import Keys
 
 ADAPTER = "hololens"
-
-NO_HEADSET = "no_headset"
-TRACKING_LOST = "tracking_lost"
-RELOCALIZED = "relocalized"
 
 
 def _rigid_pose(transform: TransformConfig) -> RigidPose:
@@ -128,14 +125,14 @@ class HoloLensBodySource:
         """
         with self._lock:
             if not self._alive_tokens:
-                return NO_HEADSET
+                return Health.NO_HEADSET
             if self._tracking == "lost":
-                return TRACKING_LOST
+                return Health.TRACKING_LOST
             if (
                 self._relocalized_time_s is not None
                 and now_s - self._relocalized_time_s < self._config.relocalized_report_s
             ):
-                return RELOCALIZED
+                return Health.RELOCALIZED
             return None
 
     # -- status figures ------------------------------------------------------------------------
@@ -153,7 +150,7 @@ class HoloLensBodySource:
     @property
     def last_drop_reason(self) -> str | None:
         """Why the newest rejected payload was dropped (``wrong_type:position``, ``invalid_json``,
-        ``oversized``; see :class:`protocol.codec.DropKind`), None before the first drop."""
+        ``oversized``; see :class:`common.reasons.DropReason`), None before the first drop."""
         return self._drops.last_reason
 
     @property
@@ -212,7 +209,7 @@ class HoloLensBodySource:
         # so the body guard judges it by the one rule every pose source goes through.
         quat_xyzw = pose_in_world.quat_xyzw * math.sqrt(sum(value * value for value in message.quat_xyzw))
         if not (np.all(np.isfinite(pose_in_world.position)) and np.all(np.isfinite(quat_xyzw))):
-            self._drops.drop(DropKind.NON_FINITE.value, "the pose is not finite once registered into W")
+            self._drops.drop(DropReason.NON_FINITE, "the pose is not finite once registered into W")
             return False
         self._samples.put(
             PoseSample(

@@ -45,10 +45,11 @@ from adapters.natnet.packets import (
     encode_request,
     split_packet,
 )
-from adapters.natnet.session import NO_MODEL_DEF, Binding, ServerSessions
+from adapters.natnet.session import Binding, ServerSessions
 from adapters.natnet.transport import open_command_socket, open_multicast_socket
 from adapters.natnet.wire import OLDEST_SUPPORTED
 from adapters.registry import AdapterContext
+from common.reasons import DropReason, Health
 
 logger = logging.getLogger(__name__)
 
@@ -155,16 +156,16 @@ class NatNetBodySource:
 
     def health(self, now_s: float) -> str | None:
         if self._thread is None:
-            return "closed"
+            return Health.CLOSED
         version = self.natnet_version
         if version is None:
-            return "no_server"
+            return Health.NO_SERVER
         if version < OLDEST_SUPPORTED:
-            return "unsupported_version"
+            return Health.UNSUPPORTED_VERSION
         with self._lock:
             status = self._frame_status
         if status.receive_time_s is None or now_s - status.receive_time_s > self.config.frame_timeout_s:
-            return "no_frames"
+            return Health.NO_FRAMES
         # The session may have changed since the last frame (a SERVERINFO): say so at once.
         binding = self._sessions.binding
         if binding.body_id is None:
@@ -227,7 +228,7 @@ class NatNetBodySource:
         The reader thread calls this; a replay may too, from one thread at a time.
         """
         if sender_ip != self.config.server_address:
-            self._drop("foreign_sender", f"datagram from {sender_ip}")
+            self._drop(DropReason.FOREIGN_SENDER, f"datagram from {sender_ip}")
             return
         try:
             message_id, payload = split_packet(data)
@@ -236,17 +237,19 @@ class NatNetBodySource:
             elif message_id in (MessageId.MODELDEF, MessageId.FRAMEOFDATA):
                 version = self.natnet_version
                 if version is None or version < OLDEST_SUPPORTED:
-                    self._drop("no_usable_version", f"{message_id.name} with NatNet version {version}")
+                    self._drop(
+                        DropReason.NO_USABLE_VERSION, f"{message_id.name} with NatNet version {version}"
+                    )
                 elif message_id is MessageId.MODELDEF:
                     self._on_model_def(decode_model_def(payload, version))
                 else:
                     self._on_frame(decode_frame_of_data(payload, version), receive_time_s)
             # Responses, message strings and echoed requests carry nothing for this adapter.
         except NatNetDecodeError as error:
-            self._drop("malformed", str(error))
+            self._drop(DropReason.MALFORMED, str(error))
         except Exception:  # a bug must not kill the reader thread: count it, log it, go on
             logger.exception("natnet: error while handling a datagram")
-            self._drop("internal_error", "see the logged traceback")
+            self._drop(DropReason.INTERNAL_ERROR, "see the logged traceback")
 
     def _on_server_info(self, info: ServerInfo) -> None:
         if info != self.server_info:
@@ -310,18 +313,18 @@ class NatNetBodySource:
             return binding.problem
         body = frame.rigid_body(binding.body_id)
         if body is None:
-            return "missing"
+            return Health.MISSING
         if not body.tracking_valid:
-            return "occluded"
+            return Health.OCCLUDED
         try:
             position, quat = motive_pose_in_world(body.position_m, body.quat_xyzw, self._registration)
         except ValueError as error:
-            self._drop("invalid_pose", str(error))
-            return "invalid_pose"
+            self._drop(DropReason.INVALID_POSE, str(error))
+            return DropReason.INVALID_POSE
         self._latest.put(PoseSample(position, quat, receive_time_s, frame.timestamp_s, frame.frame_number))
         return None
 
-    def _drop(self, reason: str, detail: str) -> None:
+    def _drop(self, reason: DropReason, detail: str) -> None:
         self._latest.count_dropped()
         with self._lock:
             self._drop_reasons[reason] += 1
@@ -359,7 +362,7 @@ class NatNetBodySource:
                 self._begin_session("reconnect")
             self._send(command_socket, encode_connect())
             self._next_connect_s = now_s + self.config.connect_retry_s
-        model_def_wanted = self._sessions.binding.problem == NO_MODEL_DEF
+        model_def_wanted = self._sessions.binding.problem == Health.NO_MODEL_DEF
         if self.natnet_version is not None and model_def_wanted and now_s >= self._next_model_def_s:
             self._send(command_socket, encode_request(MessageId.REQUEST_MODELDEF))
             self._next_model_def_s = now_s + self.config.connect_retry_s

@@ -25,14 +25,11 @@ import math
 from dataclasses import dataclass
 
 from adapters.natnet.model_def import ModelDef
+from common.reasons import Health
 
 #: A frame number this far below the last one is a new frame counter, not a late datagram: UDP
 #: reorders by a few datagrams, never by 100 frames (0.28 s at Motive's fastest 360 Hz).
 FRAME_COUNTER_RESTART_FRAMES = 100
-
-#: Health words (the adapter's ``health()``) of a session without an id.
-NO_MODEL_DEF = "no_model_def"
-UNKNOWN_BODY = "unknown_body"
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,7 +45,7 @@ class Binding:
 
     session: int
     body_id: int | None = None
-    problem: str | None = NO_MODEL_DEF
+    problem: Health | None = Health.NO_MODEL_DEF
     detail: str = "the model definitions of the first session have not arrived"
 
 
@@ -124,16 +121,18 @@ class ServerSessions:
         if self._name is not None:
             body_id = model_def.rigid_body_ids_by_name().get(self._name)
             if body_id is None:
-                binding = Binding(session, None, UNKNOWN_BODY, f"no rigid body is named {self._name!r}")
+                binding = Binding(
+                    session, None, Health.UNKNOWN_BODY, f"no rigid body is named {self._name!r}"
+                )
             else:
                 binding = Binding(session, body_id, None, f"{self._name!r} is id {body_id}")
         else:
             names = [body.name for body in model_def.rigid_bodies if body.id == self._id]
             if not names:
-                binding = Binding(session, None, UNKNOWN_BODY, f"no rigid body has id {self._id}")
+                binding = Binding(session, None, Health.UNKNOWN_BODY, f"no rigid body has id {self._id}")
             elif self._name_of_id is not None and names[0] != self._name_of_id:
                 detail = f"id {self._id} is now {names[0]!r}, not {self._name_of_id!r} as when first resolved"
-                binding = Binding(session, None, UNKNOWN_BODY, detail)
+                binding = Binding(session, None, Health.UNKNOWN_BODY, detail)
             else:
                 self._name_of_id = names[0]
                 binding = Binding(session, self._id, None, f"id {self._id} is {names[0]!r}")

@@ -82,6 +82,7 @@ from adapters.spacemouse.interfaces import (
     drain_interface,
     open_interfaces,
 )
+from common.reasons import DropReason, Health
 
 __all__ = [
     "ADAPTER",
@@ -270,19 +271,19 @@ class SpaceMouseSource:
             is_open, connected, spoke = self._is_open, self._connected, self._spoke
             connected_at_s, untrusted = self._connected_at_s, self._translation_untrusted
         if not is_open:
-            return "closed"
+            return Health.CLOSED
         if self._thread is not None and not self._thread.is_alive():
-            return "reader_stopped"
+            return Health.READER_STOPPED
         if not connected:
-            return "unplugged"
+            return Health.UNPLUGGED
         if not spoke and now_s - connected_at_s >= self._config.never_spoke_after_s:
-            return "never_spoke"
+            return Health.NEVER_SPOKE
         sample = self.latest(now_s)
         moving = sample is not None and not at_rest(sample.deflection, self._deadband)
         if untrusted and (sample is None or moving):
-            return "overrun"
+            return Health.OVERRUN
         if sample is not None and moving and now_s - sample.receive_time_s > self._config.stuck_timeout_s:
-            return "stuck"
+            return Health.STUCK
         return None
 
     @property
@@ -344,10 +345,10 @@ class SpaceMouseSource:
                 self._reader_failures += 1
                 if self._reader_failures & (self._reader_failures - 1) == 0:  # 1, 2, 4, ...: no log flood
                     logger.exception("spacemouse reader step failed (%d so far)", self._reader_failures)
-                self._count_dropped("reader_error")
+                self._count_dropped(DropReason.READER_ERROR)
             self._stop.wait(self._config.poll_interval_s)
 
-    def _count_dropped(self, reason: str) -> None:
+    def _count_dropped(self, reason: DropReason) -> None:
         self._readings.count_dropped()
         self._last_drop_reason = reason
         dropped = self._readings.dropped
@@ -361,7 +362,7 @@ class SpaceMouseSource:
             return None
         try:
             drain = drain_interface(
-                listener, vendor.hid_errors, lambda: self._count_dropped("unparsable_report")
+                listener, vendor.hid_errors, lambda: self._count_dropped(DropReason.UNPARSABLE_REPORT)
             )
         except vendor.hid_errors as exc:
             self._mark_unplugged(str(exc))
@@ -395,7 +396,7 @@ class SpaceMouseSource:
             return
         deflection = np.array([state.x, state.y, state.z], dtype=np.float64)
         if not np.all(np.isfinite(deflection)):
-            self._count_dropped("non_finite")
+            self._count_dropped(DropReason.NON_FINITE)
             return
         if self._buttons_untrusted:
             buttons = trusted.buttons if trusted is not None else (False,) * len(state.buttons)
@@ -409,7 +410,7 @@ class SpaceMouseSource:
         self._buttons_untrusted = True
         with self._lock:
             self._translation_untrusted = True
-        self._count_dropped("hidraw_queue_full")
+        self._count_dropped(DropReason.HIDRAW_QUEUE_FULL)
         logger.warning(
             "spacemouse: %d reports queued at once (the kernel keeps %d, then drops the newest): "
             "not used; waiting for the device to report again",
