@@ -358,7 +358,9 @@ def test_sent_thorax_poses_reach_the_state(
 def test_body_mode_trial_over_udp(zenoh_link: tuple[str, Callable[[Keys], StateRecorder]]) -> None:
     endpoint, subscribe = zenoh_link
     registration = REGISTRATIONS["registered"]
-    task = {"enabled": True, "sphere_targets": 1}  # 2 targets: a sphere point, then the center
+    # 2 targets, a sphere point then the center, on a sphere and a dwell smaller than the paper's: the
+    # path over UDP is what is tested, and the trial ends the run.
+    task = {"enabled": True, "sphere_targets": 1, "sphere_radius_m": 0.05, "dwell_s": 0.5}
     with FakeMotiveServer(NatNetVersion(4, 1)) as server:
         config = _daemon_config(server.command_port, endpoint, task=task, registration=registration)
         clock = MonotonicClock(config.loop.spin_s)
