@@ -399,7 +399,7 @@ def test_body_mode_trial_over_udp(zenoh_link: tuple[str, Callable[[Keys], StateR
 
             with feed:
                 started_s = time.monotonic()
-                # The trial ends the run (about 12 s here); the duration only bounds a machine so loaded
+                # The trial ends the run (about 6 s here); the duration only bounds a machine so loaded
                 # that the participant's feed and the loop share too little CPU to finish it.
                 _run_async(daemon.run(duration_s=60.0, until_trial_done=True, on_tick=compare_with_operator))
                 elapsed_s = time.monotonic() - started_s
