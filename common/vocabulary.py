@@ -1,9 +1,11 @@
 """The daemon's words for what it is doing: control modes and statuses, one spelling each.
 
 They are ``Literal`` string types, so a value is its own wire form (``protocol.state`` carries them as
-they are) and a misspelling is a type error. The reasons a tick reports (why it stopped, what limited
-it) are strings named where they arise, one word for one idea (``daemon.sense.input_frame``,
-``daemon.decide.gate``, ``daemon.limit``).
+they are) and a misspelling is a type error. The reasons a tick reports (why it stopped, what
+limited it, why a source is not usable or a message was dropped) are the members of
+``common.reasons``, one ``StrEnum`` class per kind and one word for one idea, with the builders of the
+composite ones (``joint_limit:4``, ``latched:<reason>``) and ``parse_reason``, which takes any of them
+apart.
 """
 
 from __future__ import annotations
