@@ -38,7 +38,7 @@ from daemon.record import read_recording
 from daemon.session.manifest import MANIFEST_NAME, new_manifest, read_manifest, write_manifest
 from protocol.session import SessionMessage, decode_session
 
-pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # bodylink processes over Zenoh
+pytestmark = pytest.mark.slow  # bodylink processes over Zenoh
 
 REPO = Path(__file__).resolve().parent.parent
 BODYLINK = Path(sys.executable).parent / "bodylink"  # the installed console script, as a lab runs it
@@ -152,6 +152,7 @@ def test_a_simulated_session_leaves_its_folder_and_recordings_with_a_broken_stdo
     assert main(["replay", str(out), "--check", "--out", str(tmp_path / "replayed")]) == 0
 
 
+@pytest.mark.realtime  # a bound in wall time
 def test_the_tick_only_queues_the_lines_and_a_full_stdout_is_not_waited_for(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -276,6 +277,7 @@ def _manifest_when(folder: Path, condition: Any, what: str, timeout_s: float = 6
     return found[0]
 
 
+@pytest.mark.realtime  # bodylink processes, one on the real clock, killed
 def test_kill_9_in_a_trial_then_resume_completes_every_trial(tmp_path: Path) -> None:
     # The paper's seven trials. The kill is on the real clock, so that the recording's loss can be
     # measured against the moment of the kill (the daemon's clock is CLOCK_MONOTONIC, the same in
@@ -349,6 +351,7 @@ def test_kill_9_in_a_trial_then_resume_completes_every_trial(tmp_path: Path) -> 
     ]
 
 
+@pytest.mark.realtime  # a bodylink process on the real clock, over Zenoh
 def test_a_real_clock_session_driven_over_zenoh(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     zenoh_section = {"enabled": True, "listen": [endpoint], "mode": "peer"}
