@@ -664,6 +664,7 @@ def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_fm05_lasting_marker_swap_goes_stale_stops_and_reacquires_where_it_is(
     motive: FakeMotiveServer,
 ) -> None:
