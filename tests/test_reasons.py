@@ -54,14 +54,7 @@ COMPOSITE = [
 WHOLE = [member for kind in REASON_CLASSES for member in kind if member not in COMPOSITE]
 # Words README.md does not name yet (its tables list the common ones): each goes from this set when the
 # README names it, and a new member must be named there or added here.
-NOT_YET_IN_README = {
-    "joystick_not_at_rest", "robot_feedback_missing", "robot_feedback_non_finite", "robot_feedback_stale",
-    "robot_error", "effector_pose_non_finite", "state_non_finite", "previous_non_finite",
-    "joint_speed_capped", "boundary_halt", "angular_speed_capped", "output_rescaled", "output_non_finite",
-    "display_non_finite", "operator_disarm", "shutdown_immediate", "familiarisation_done", "unknown",
-    "foreign_sender", "no_usable_version", "malformed", "invalid_pose", "reader_error",
-    "unparsable_report", "no_server", "no_bridge", "reader_stopped",
-}  # fmt: skip
+NOT_YET_IN_README: set[str] = set()  # words the README does not name yet (none: keep it so)
 
 
 # -- the README and the code name the same words ------------------------------------------------------
