@@ -44,7 +44,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
-from test_failure_modes_system import moving, start_daemon, wait_for_state
+from test_failure_modes_system import FIRST_STATE_S, moving, start_daemon, wait_for_state
 
 from apps.cli import EXIT_CONFIG, EXIT_FAILURE, main
 from daemon.config.record import RecordConfig
@@ -145,7 +145,7 @@ def killed_run(tmp_path_factory: pytest.TempPathFactory) -> KilledRun:
     flush_s = RecordConfig().flush_interval_s
     live = start_daemon(folder, "killed", record={"flush_interval_s": flush_s})
     try:
-        first = wait_for_state(live.config, lambda s: True, "the first state", live.daemon)
+        first = wait_for_state(live.config, lambda s: True, "the first state", live.daemon, FIRST_STATE_S)
         wait_for_state(live.config, moving, "the arm moving", live.daemon)
         last = wait_for_state(
             live.config, lambda s: s.t >= first.t + 3 * flush_s, "three flush intervals", live.daemon

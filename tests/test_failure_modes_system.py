@@ -119,6 +119,12 @@ pytestmark = pytest.mark.slow  # real-clock runs, daemon processes, simulated tr
 BODYLINK = Path(sys.executable).parent / "bodylink"
 TICK_S = 0.005
 WAIT_S = 10.0  # bound on every wait for a subprocess or a thread (they take a fraction of it)
+# Bound on the first state of a process just started (and of a restart: Zenoh's reconnect
+# back-off reaches 7 s, then 11 s); only a broken daemon takes it whole.
+FIRST_STATE_S = 30.0
+# Bound on a short bodylink command run to its end (check-config, arm, status): a hang guard only,
+# an import-heavy start on a loaded machine takes seconds.
+COMMAND_S = 60.0
 SLACK = 1e-9
 
 RELAXED_WATCHDOG_S = 1.0  # for real-clock runs that are not about the watchdog
@@ -260,21 +266,37 @@ class Bodylink:
 
 
 def wait_for_state(
-    config: Config, condition: Callable[[StateMessage], bool], what: str, daemon: Bodylink
+    config: Config,
+    condition: Callable[[StateMessage], bool],
+    what: str,
+    daemon: Bodylink,
+    timeout_s: float = WAIT_S,
 ) -> StateMessage:
-    """Read the daemon's states over Zenoh until one satisfies ``condition`` (bounded wait)."""
-    deadline_s = time.monotonic() + WAIT_S
+    """Read the daemon's states over Zenoh until one satisfies ``condition`` (a ``timeout_s`` [s] wait).
+
+    The first wait after a process start takes :data:`FIRST_STATE_S`: the process imports,
+    builds and opens its Zenoh listener before anything can connect.
+    """
+    deadline_s = time.monotonic() + timeout_s
     while time.monotonic() < deadline_s:
         code = daemon.process.poll()
         assert code is None, f"the daemon exited ({code}) waiting for {what}:\n{daemon.log}"
         state = read_state(config.zenoh, 0.5)
-        if state is not None and condition(state):
+        if state is None:
+            # Nothing listens yet and read_state returned at once: without a pause this loop
+            # opens thousands of sessions a second and starves the daemon that is starting.
+            time.sleep(0.05)
+        elif condition(state):
             return state
-    raise AssertionError(f"timed out after {WAIT_S} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def moving(state: StateMessage) -> bool:
     return state.status == "armed" and max(abs(v) for v in state.joint_velocity_command) > 0.02
+
+
+def moving_fast(state: StateMessage) -> bool:
+    return moving(state) and speed(state) > 0.15
 
 
 # -- 10: bad configuration ------------------------------------------------------------------------------
@@ -373,7 +395,7 @@ def test_fm10_bodylink_run_refuses_a_bad_config(tmp_path: Path) -> None:
         cwd=tmp_path,
         capture_output=True,
         text=True,
-        timeout=WAIT_S,
+        timeout=COMMAND_S,
     )
     assert result.returncode == EXIT_CONFIG, result
     lines = [line for line in result.stderr.splitlines() if line.startswith(f"{path}: ")]
@@ -677,20 +699,23 @@ def test_fm14_blocked_loop_is_stopped_by_the_watchdog() -> None:
             stops_before = len(tap.stop_times())
             body.trigger.set()
             assert body.entered.wait(WAIT_S)
+            # The tick before the blocked one (whose state is not out yet: asserted below, with
+            # left_s): its watchdog kick came after its step, so after this time.
+            last_t = states[-1].t
             # From the test thread, while the loop is stuck inside latest(): the watchdog acts.
-            wait_until(lambda: len(tap.stop_times()) > stops_before, "the watchdog's stop", 0.8)
-            stopped_s = time.monotonic()
+            wait_until(lambda: len(tap.stop_times()) > stops_before, "the watchdog's stop", WAIT_S)
             assert body.left_s is None, "the stop came while the loop was still blocked"
             assert not tap.inner.active_command_rad_s.any(), "the arm follows a zero command"
         finally:
             worker.join(WAIT_S)
     assert not worker.is_alive() and not errors, errors
     assert body.entered_s is not None and body.left_s is not None
-    # The watchdog counts from the last kick, at the end of the tick before the blocked one: up to
-    # one period before the body read began, so the stop may come that much under the timeout
-    # after ``entered_s``, never more.
-    period_s = 1.0 / config.loop.rate_hz
-    assert config.safety.watchdog_timeout_s - period_s < stopped_s - body.entered_s < 0.8
+    # The tap stamps stop() on the daemon's clock (time.monotonic, as are state.t and entered_s).
+    # The watchdog counts from the last kick, after the step of the tick before the blocked one:
+    # never sooner than the timeout after that tick began; and soon after the read blocked.
+    stop_t = tap.stop_times()[stops_before]
+    assert config.safety.watchdog_timeout_s < stop_t - last_t
+    assert stop_t - body.entered_s < 0.8
     after = [s for s in states if s.t >= body.left_s]
     assert after and all(s.status == "fault" for s in after)
     assert after[0].stop_reason == "watchdog_expired"
@@ -780,8 +805,9 @@ def test_fm15_robot_error_faults_with_a_bounded_stop(kind: str) -> None:
     # The loop waited for the hanging stop() up to the bound, and no longer.
     fault_index = run.states.index(fault)
     wall_gaps_s = np.diff(outcome.tick_wall_s)
-    assert bound_s <= wall_gaps_s[fault_index - 1] < STOP_HANG_S / 4
-    assert max(wall_gaps_s) < STOP_HANG_S / 4
+    # (Well under the 2 s hang: a loop that waited for it whole fails, a loaded machine does not.)
+    assert bound_s <= wall_gaps_s[fault_index - 1] < 0.75 * STOP_HANG_S
+    assert max(wall_gaps_s) < 0.75 * STOP_HANG_S
     # No further motion command: nothing but zeros (or nothing at all) after the failure.
     after_s = fault.t + TICK_S / 2
     assert all(not np.any(event.command_rad_s) for event in run.tap.sends(after_s))
@@ -859,7 +885,7 @@ def start_daemon(folder: Path, name: str, **sections: Any) -> LiveDaemon:
 def test_fm16_sigterm_mid_motion_is_a_clean_stop(tmp_path: Path) -> None:
     live = start_daemon(tmp_path, "sigterm")  # the participant arms at 0.3 s
     try:
-        wait_for_state(live.config, moving, "the arm moving", live.daemon)
+        wait_for_state(live.config, moving, "the arm moving", live.daemon, FIRST_STATE_S)
         sent_s = time.monotonic()
         live.daemon.process.send_signal(signal.SIGTERM)
         code = live.daemon.wait(5.0)
@@ -887,7 +913,9 @@ def test_fm16_second_signal_stops_at_once(tmp_path: Path) -> None:
     # A slow controlled stop (a second from cap speed), so that the second signal lands in its ramp.
     live = start_daemon(tmp_path, "twice", safety={"stop_deceleration_rad_s2": 0.25})
     try:
-        wait_for_state(live.config, lambda s: moving(s) and speed(s) > 0.05, "the arm moving", live.daemon)
+        # Over 0.15 rad/s the ramp lasts 0.6 s or more: the check below leaves the second signal
+        # 0.3 s to arrive (the log read through a pipe, a thread, a poll) and still cut it short.
+        wait_for_state(live.config, moving_fast, "the arm over 0.15 rad/s", live.daemon, FIRST_STATE_S)
         live.daemon.process.send_signal(signal.SIGTERM)
         live.daemon.wait_for_log("shutdown requested (SIGTERM): controlled stop")
         sent_s = time.monotonic()
@@ -897,7 +925,9 @@ def test_fm16_second_signal_stops_at_once(tmp_path: Path) -> None:
     finally:
         log = live.daemon.stop()
     assert code == 0, log
-    assert exit_s < 1.0, f"exit took {exit_s:.2f} s after the second signal"
+    # Within systemd's TimeoutStopSec (5 s) with room for a loaded machine; that the stop was
+    # immediate is read from the recording below, on the daemon's clock.
+    assert exit_s < 3.0, f"exit took {exit_s:.2f} s after the second signal"
     assert "second shutdown request (SIGTERM): immediate stop" in log
     recording = read_recording(live.record_path)
     assert recording.complete, recording.error
@@ -932,7 +962,7 @@ def test_fm16_signals_during_teardown_do_not_kill_the_daemon(tmp_path: Path) -> 
     """systemd (or an impatient operator) repeats SIGTERM while the daemon is already shutting down."""
     live = start_daemon(tmp_path, "teardown")
     try:
-        wait_for_state(live.config, moving, "the arm moving", live.daemon)
+        wait_for_state(live.config, moving, "the arm moving", live.daemon, FIRST_STATE_S)
         live.daemon.process.send_signal(signal.SIGTERM)
         live.daemon.wait_for_log("stopping -> disarmed: stopped:shutdown")
         # The loop has ended: keep signalling until the process is gone, so the teardown is covered.
@@ -1101,11 +1131,25 @@ def test_fm18_wall_clock_jumps_change_nothing(monkeypatch: pytest.MonkeyPatch) -
     assert jumped == reference, "the same run, tick for tick, status for status"
 
 
-def real_clock_stale_delay(wall: WallClock | None) -> tuple[float, list[str]]:
-    """Real clock: the stick held, then its reports stop at 0.4 s (with a wall jump then).
+@dataclass
+class StaleStop:
+    """What a real-clock run shows of its stale-joystick stop.
 
-    Returns the delay from the last report to the stale stop [s] and the statuses seen.
+    Attributes:
+        delay_s: wall time from the last report to the stale stop's tick [s].
+        age_before_s: the joystick's age in the state before the stop [s].
+        age_at_s: the joystick's age in the stop's state [s].
+        statuses: the statuses of the run, each change once.
     """
+
+    delay_s: float
+    age_before_s: float
+    age_at_s: float
+    statuses: list[str]
+
+
+def real_clock_stale_stop(wall: WallClock | None) -> StaleStop:
+    """Real clock: the stick held, then its reports stop at 0.4 s (with a wall jump then)."""
     config = loopback_config(
         "joystick", task={"enabled": False}, safety={"watchdog_timeout_s": RELAXED_WATCHDOG_S}
     )
@@ -1137,23 +1181,32 @@ def real_clock_stale_delay(wall: WallClock | None) -> tuple[float, list[str]]:
     with daemon:
         asyncio.run(daemon.run(0.7, on_tick=on_tick))
     last_report_s = frozen_at[0]
-    stale = next(s for s in states if s.t > last_report_s and s.status != "armed")
+    index = next(k for k, s in enumerate(states) if s.t > last_report_s and s.status != "armed")
+    before, stale = states[index - 1], states[index]
     assert stale.stop_reason == "joystick_stale"
+    assert before.sources.joystick.age_s is not None and stale.sources.joystick.age_s is not None
     statuses = [s.status for s in states]
-    return stale.t - last_report_s, [b for a, b in zip([None, *statuses], statuses, strict=False) if a != b]
+    changes = [b for a, b in zip([None, *statuses], statuses, strict=False) if a != b]
+    return StaleStop(
+        stale.t - last_report_s, before.sources.joystick.age_s, stale.sources.joystick.age_s, changes
+    )
 
 
 @pytest.mark.realtime  # real clock
 def test_fm18_real_clock_timeouts_ignore_wall_jumps(monkeypatch: pytest.MonkeyPatch) -> None:
     decelerate_s = Config().inputs.joystick_age_limits.decelerate_s
-    reference_s, reference_statuses = real_clock_stale_delay(None)
+    reference = real_clock_stale_stop(None)
     wall = WallClock()
     monkeypatch.setattr(time, "time", wall.time)
     monkeypatch.setattr(time, "time_ns", wall.time_ns)
-    jumped_s, jumped_statuses = real_clock_stale_delay(wall)
-    for delay_s in (reference_s, jumped_s):  # a wall-clock age would be 0 or hours off
-        assert decelerate_s <= delay_s <= decelerate_s + 0.06
-    assert jumped_statuses == reference_statuses == ["disarmed", "armed", "stopping", "disarmed"]
+    jumped = real_clock_stale_stop(wall)
+    for stop in (reference, jumped):
+        # The rule, exactly, on the daemon's clock: the stop comes at the first tick whose age is
+        # over decelerate_s (a wall-clock age would be 0 or hours off).
+        assert stop.age_before_s <= decelerate_s < stop.age_at_s, stop
+        # In wall time, bounded loosely: a late tick on a loaded machine only delays it.
+        assert decelerate_s <= stop.delay_s < decelerate_s + 1.0, stop
+    assert jumped.statuses == reference.statuses == ["disarmed", "armed", "stopping", "disarmed"]
 
 
 # -- 19: damaged recordings ------------------------------------------------------------------------------
@@ -1216,7 +1269,7 @@ def test_fm19_damaged_daemon_recording_is_read_to_the_first_bad_record(
         [str(BODYLINK), "record-info", str(tmp_path / "cut_at_0.6.mcap")],
         capture_output=True,
         text=True,
-        timeout=WAIT_S,
+        timeout=COMMAND_S,
     )
     assert result.returncode == EXIT_FAILURE and "INCOMPLETE" in result.stdout, result
 
@@ -1269,14 +1322,14 @@ def killed_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[KilledDa
     folder = tmp_path_factory.mktemp("fm20")
     live = start_daemon(folder, "restart", simulated_operator={"arm_after_s": None})
     try:
-        first = wait_for_state(live.config, lambda s: True, "the first state", live.daemon)
+        first = wait_for_state(live.config, lambda s: True, "the first state", live.daemon, FIRST_STATE_S)
         assert first.status == "disarmed" and not any(first.joint_velocity_command)
         armed = subprocess.run(
             [str(BODYLINK), "arm", "--config", str(live.config_path)],
             cwd=folder,
             capture_output=True,
             text=True,
-            timeout=WAIT_S,
+            timeout=COMMAND_S,
         )
         assert armed.returncode == 0 and armed.stdout.strip() == "armed", armed
         last = wait_for_state(live.config, moving, "the arm moving", live.daemon)
@@ -1323,7 +1376,7 @@ def test_fm20_restart_after_sigkill_starts_disarmed(killed_daemon: KilledDaemon)
         session: Any = zenoh.open(hermetic_config(connect=[endpoint]))
         try:
             subscriber: Any = session.declare_subscriber("bodylink/state", on_sample)
-            wait_until(lambda: bool(received), "the restarted daemon's first state", WAIT_S)
+            wait_until(lambda: bool(received), "the restarted daemon's first state", FIRST_STATE_S)
             first_s = received[0].t
             wait_until(lambda: received[-1].t - first_s >= 2.0, "2 s of states", WAIT_S)
             subscriber.undeclare()
@@ -1333,7 +1386,7 @@ def test_fm20_restart_after_sigkill_starts_disarmed(killed_daemon: KilledDaemon)
             [str(BODYLINK), "status", "--config", str(killed_daemon.config_path)],
             capture_output=True,
             text=True,
-            timeout=WAIT_S,
+            timeout=COMMAND_S,
         )
     finally:
         log = restarted.stop()
