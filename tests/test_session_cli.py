@@ -50,10 +50,20 @@ SHORT = {
 }
 
 
-def _config_file(folder: Path, schedule: list[str], zenoh: dict[str, Any] | None = None) -> Path:
+# For the sessions on the real clock: a busy test machine must not trip the loop watchdog (not what
+# these tests are about), as in the other real-clock tests.
+RELAXED_SAFETY = {"watchdog_timeout_s": 1.0}
+REPLY_S = 5.0  # bound on one command's reply over Zenoh (the daemon answers within 1 s)
+
+
+def _config_file(
+    folder: Path, schedule: list[str], zenoh: dict[str, Any] | None = None, *, real_clock: bool = False
+) -> Path:
     document = json.loads(json.dumps(SHORT))
     document["session"]["schedule"] = schedule
     document["zenoh"] = zenoh if zenoh is not None else {"enabled": False}
+    if real_clock:
+        document["safety"] = dict(RELAXED_SAFETY)
     path = folder / "config.yaml"
     path.write_text(yaml.safe_dump(document))
     return path
@@ -284,7 +294,7 @@ def test_kill_9_in_a_trial_then_resume_completes_every_trial(tmp_path: Path) -> 
     # every process), with the experimenter's `next` over Zenoh; the resume is on the simulated clock.
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     zenoh_section = {"enabled": True, "listen": [endpoint], "mode": "peer"}
-    config_path = _config_file(tmp_path, list(PAPER_SCHEDULE), zenoh_section)
+    config_path = _config_file(tmp_path, list(PAPER_SCHEDULE), zenoh_section, real_clock=True)
     config = load_config(config_path)
     out = tmp_path / "P02"
     process = _session_process(
@@ -292,7 +302,7 @@ def test_kill_9_in_a_trial_then_resume_completes_every_trial(tmp_path: Path) -> 
     )
 
     def experimenter_next() -> bool:  # refused while the last stop still ramps down: ask again
-        reply = send_command(config.zenoh, "next", None, 2.0)
+        reply = send_command(config.zenoh, "next", None, REPLY_S)
         return reply is not None and reply.accepted
 
     try:
@@ -301,7 +311,7 @@ def test_kill_9_in_a_trial_then_resume_completes_every_trial(tmp_path: Path) -> 
         _manifest_when(out, lambda m: m.trials[0].status == "complete", "Joystick 1 done", timeout_s=60)
         wait_until(experimenter_next, "Body 1 started", timeout_s=10)
         _manifest_when(out, lambda m: m.trials[1].status == "running", "Body 1 under way")
-        time.sleep(0.7)  # inside the trial (it lasts some seconds)
+        time.sleep(1.0)  # inside the trial (it lasts about 3 s)
         killed_at_s = time.monotonic()
         os.kill(process.pid, signal.SIGKILL)
     finally:
@@ -312,7 +322,8 @@ def test_kill_9_in_a_trial_then_resume_completes_every_trial(tmp_path: Path) -> 
     recording = read_recording(out / "run-001.mcap")
     assert not recording.complete and recording.states  # readable up to its last flush
     assert recording.end_time_s is not None
-    assert killed_at_s - 1.0 <= recording.end_time_s <= killed_at_s, "at most 1 s lost"
+    # One flush interval (0.5 s) at most, and the kill's own latency on a loaded machine.
+    assert killed_at_s - 1.5 <= recording.end_time_s <= killed_at_s, "at most 1.5 s lost"
     details = [event.detail for event in recording.events if event.kind == "trial"]
     assert any(d.startswith("start 1 Body 1") for d in details)
     assert "end 0 Joystick 1: 2 targets, complete" in details
@@ -355,7 +366,7 @@ def test_kill_9_in_a_trial_then_resume_completes_every_trial(tmp_path: Path) -> 
 def test_a_real_clock_session_driven_over_zenoh(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     zenoh_section = {"enabled": True, "listen": [endpoint], "mode": "peer"}
-    config_path = _config_file(tmp_path, ["body", "joystick"], zenoh_section)
+    config_path = _config_file(tmp_path, ["body", "joystick"], zenoh_section, real_clock=True)
     config = load_config(config_path)
     out = tmp_path / "P03"
     import zenoh
@@ -372,8 +383,16 @@ def test_a_real_clock_session_driven_over_zenoh(tmp_path: Path) -> None:
         )
 
         def command(name: str) -> None:
-            reply = send_command(config.zenoh, name, None, 2.0)
-            assert reply is not None and reply.accepted, (name, reply)
+            """Send ``name`` until it is answered other than ``stopping`` (the last stop still ramps
+            down: "ask again", README); that answer must be an accept."""
+            answers: list[Any] = []
+
+            def answered() -> bool:
+                answers.append(send_command(config.zenoh, name, None, REPLY_S))
+                return answers[-1] is not None and answers[-1].reason != "stopping"
+
+            wait_until(answered, f"an answer to {name} other than stopping", timeout_s=30)
+            assert answers[-1].accepted, (name, answers)
 
         _manifest_when(out, lambda m: m.gain_m_s is not None, "the gain kept", timeout_s=30)
         wait_until(lambda: any(m.phase == "rest" for m in heard), "a rest on Zenoh", timeout_s=10)
@@ -382,7 +401,7 @@ def test_a_real_clock_session_driven_over_zenoh(tmp_path: Path) -> None:
         replies: list[Any] = []
 
         def redo_answered() -> bool:
-            replies.append(send_command(config.zenoh, "redo", None, 2.0))
+            replies.append(send_command(config.zenoh, "redo", None, REPLY_S))
             return replies[-1] is None or replies[-1].reason != "stopping"
 
         wait_until(redo_answered, "the familiarisation's stop to end", timeout_s=10)
@@ -396,23 +415,22 @@ def test_a_real_clock_session_driven_over_zenoh(tmp_path: Path) -> None:
         time.sleep(0.5)
         command("abort")
         _manifest_when(out, lambda m: m.trials[0].status == "aborted", "Body 1 aborted")
-        time.sleep(0.3)
         command("next")
         _manifest_when(out, lambda m: m.trials[0].status == "complete", "Body 1 complete", timeout_s=30)
-        time.sleep(0.3)
         command("redo")
         _manifest_when(out, lambda m: len(m.trials[0].attempts) == 3 and m.trials[0].status == "complete",
                        "Body 1 redone", timeout_s=30)  # fmt: skip
-        time.sleep(0.3)
         command("next")
         output, _ = process.communicate(timeout=60)
+        assert process.returncode == 0, output
+        # The last message may still be on its way when the process has gone.
+        wait_until(lambda: bool(heard) and heard[-1].phase == "done", "the session's done on Zenoh")
         subscriber.undeclare()
     finally:
         if process.poll() is None:
             process.kill()
             process.wait()
         viewer.close()
-    assert process.returncode == 0, output
     manifest = read_manifest(out)
     assert manifest.done and [run.clock for run in manifest.runs] == ["real"]
     assert [(a.status, a.redo) for a in manifest.trials[0].attempts] == [
@@ -423,4 +441,3 @@ def test_a_real_clock_session_driven_over_zenoh(tmp_path: Path) -> None:
     assert sorted(p.name for p in out.iterdir()) == ["config.yaml", "run-001.mcap", MANIFEST_NAME]
     assert read_recording(out / "run-001.mcap").complete
     assert {m.trial_name for m in heard if m.phase == "trial"} == {"Body 1", "Joystick 1"}
-    assert heard[-1].phase == "done"
