@@ -9,6 +9,7 @@
     bodylink arm | disarm | stop | reattach | status [--config PATH] [--timeout S]
     bodylink mode {joystick,body,dual} [--config PATH] [--timeout S]
     bodylink check-joystick [--config PATH] [--timeout S] [--participant-at X Y Z]
+    bodylink calibrate --backend loopback --out FILE [--config PATH] [--poses N] [--noise-m S] ...
 
 ``run`` starts disarmed; the operator arms it (``bodylink arm``, a configured joystick button, or
 the simulated participant of the loopback backend). SIGTERM or SIGINT gives a controlled stop, then
@@ -93,8 +94,10 @@ def _parser() -> argparse.ArgumentParser:
 
     add_replay_parser(commands)
     add_session_parsers(commands)
+    from apps.calibrate import add_parser as add_calibrate_parser
     from apps.commands.cli import add_parsers
 
+    add_calibrate_parser(commands)
     add_parsers(commands)
     return parser
 
@@ -305,6 +308,10 @@ def main(argv: list[str] | None = None, restore_signals: bool = True) -> int:
         return _bridge(config, args)
     if args.command == "schema":
         return _schema(config, args.out)
+    if args.command == "calibrate":
+        from apps.calibrate import run as run_calibrate
+
+        return run_calibrate(config, args)
     if args.command == "session":
         from apps.session_cli import run as run_session
 
