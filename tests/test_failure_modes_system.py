@@ -95,7 +95,7 @@ from kit.failure_helpers import (
     speed,
     wrapping,
 )
-from kit.realtime import wait_until
+from kit.realtime import REAL_CLOCK_WATCHDOG_TIMEOUT_S, wait_until
 from kit.robot_tap import RobotTap, tapping
 from kit.zenoh_loopback import hermetic_config, loopback_endpoint
 
@@ -127,7 +127,6 @@ FIRST_STATE_S = 30.0
 COMMAND_S = 60.0
 SLACK = 1e-9
 
-RELAXED_WATCHDOG_S = 1.0  # for real-clock runs that are not about the watchdog
 X = (1.0, 0.0, 0.0)
 REST = (0.0, 0.0, 0.0)
 
@@ -873,7 +872,7 @@ def start_daemon(folder: Path, name: str, **sections: Any) -> LiveDaemon:
         "zenoh": {"listen": [loopback_endpoint()]},
         "record": {"path": str(record_path), "flush_interval_s": 0.1},
         # Not what these tests are about: a busy test machine must not trip the loop watchdog.
-        "safety": {"watchdog_timeout_s": RELAXED_WATCHDOG_S},
+        "safety": {"watchdog_timeout_s": REAL_CLOCK_WATCHDOG_TIMEOUT_S},
     }
     document = deep_merge(document, sections)
     config_path = write_config(folder / f"{name}.yaml", document)
@@ -1151,7 +1150,7 @@ class StaleStop:
 def real_clock_stale_stop(wall: WallClock | None) -> StaleStop:
     """Real clock: the stick held, then its reports stop at 0.4 s (with a wall jump then)."""
     config = loopback_config(
-        "joystick", task={"enabled": False}, safety={"watchdog_timeout_s": RELAXED_WATCHDOG_S}
+        "joystick", task={"enabled": False}, safety={"watchdog_timeout_s": REAL_CLOCK_WATCHDOG_TIMEOUT_S}
     )
     clock = MonotonicClock(config.loop.spin_s)
     daemon = Daemon(config, clock, create_adapter=wrapping(joystick=ScriptedJoystick))

@@ -26,7 +26,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from kit.failure_helpers import natnet_body_config
-from kit.realtime import wait_until
+from kit.realtime import REAL_CLOCK_BODY_AGE_LIMITS, REAL_CLOCK_WATCHDOG_TIMEOUT_S, wait_until
 from kit.zenoh_loopback import hermetic_config, loopback_endpoint
 
 from adapters.natnet.client import NatNetBodySource
@@ -49,12 +49,8 @@ zenoh = pytest.importorskip("zenoh")
 
 VERSIONS = (NatNetVersion(3, 1), NatNetVersion(4, 1))
 TIMEOUT_S = 5.0
-# These runs are on the real clock, in Python, next to a fake Motive and a Zenoh peer: on a loaded
-# two-core test machine a thread can be starved for more than the default 50 ms body limit or the
-# 100 ms watchdog, and every stop latches (the participant never re-arms). What is tested here is
-# the path over UDP, not those limits (they have their own tests on the simulated clock).
-REAL_CLOCK_BODY_AGE_LIMITS = {"decelerate_s": 0.5, "zero_s": 1.0, "lost_s": 5.0}
-REAL_CLOCK_WATCHDOG_TIMEOUT_S = 1.0
+# These runs are on the real clock, in Python, next to a fake Motive and a Zenoh peer: the relaxed
+# body age limits and watchdog of kit.realtime (what is tested here is the path over UDP).
 
 # A registration that exercises every part: a turn about W's z and a tilt, and an offset.
 _TURN = quat_normalized([0.05, -0.08, math.sin(math.radians(20.0)), math.cos(math.radians(20.0))])

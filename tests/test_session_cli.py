@@ -25,7 +25,7 @@ from typing import Any
 
 import pytest
 import yaml
-from kit.realtime import free_port, wait_until
+from kit.realtime import REAL_CLOCK_WATCHDOG_TIMEOUT_S, free_port, wait_until
 from kit.zenoh_loopback import hermetic_config
 from mcap.reader import make_reader
 
@@ -52,7 +52,7 @@ SHORT = {
 
 # For the sessions on the real clock: a busy test machine must not trip the loop watchdog (not what
 # these tests are about), as in the other real-clock tests.
-RELAXED_SAFETY = {"watchdog_timeout_s": 1.0}
+RELAXED_SAFETY = {"watchdog_timeout_s": REAL_CLOCK_WATCHDOG_TIMEOUT_S}
 REPLY_S = 5.0  # bound on one command's reply over Zenoh (the daemon answers within 1 s)
 
 

@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from kit.realtime import wait_until
+from kit.realtime import REAL_CLOCK_BODY_AGE_LIMITS, wait_until
 from kit.zenoh_loopback import loopback_endpoint
 from pydantic import ValidationError
 
@@ -163,7 +163,7 @@ def put_is_refused(daemon: FakeDaemon, peer: Any, trusted: Any, tag: str) -> boo
     """Put from ``peer``, then from ``trusted``: True when only the trusted one's arrived."""
     peer.put(KEYS.headset_pose, f"{tag}: refused?")
     trusted.put(KEYS.headset_pose, f"{tag}: barrier")
-    wait_until(lambda: daemon.received(f"{tag}: barrier"), "the trusted peer's put", timeout_s=2.0)
+    wait_until(lambda: daemon.received(f"{tag}: barrier"), "the trusted peer's put")
     time.sleep(0.05)  # the other link's put, were it let through, would be in by now
     return not daemon.received(f"{tag}: refused?")
 
@@ -175,7 +175,7 @@ def auth_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Fake
     daemon = open_daemon(daemon_security(directory))
     trusted = open_peer(daemon.endpoint, client_security(directory, "operator", PASSWORDS["operator"]))
     try:
-        wait_until(lambda: len(daemon.peers()) == 1, "the trusted peer", timeout_s=2.0)
+        wait_until(lambda: len(daemon.peers()) == 1, "the trusted peer")
         yield daemon, trusted
     finally:
         trusted.close()
@@ -190,7 +190,7 @@ def test_valid_credentials_command_and_publish(auth_daemon: tuple[FakeDaemon, An
         assert [str(zid) for zid in headset.info.peers_zid()] == [str(daemon.session.info.zid())]
         assert replies(headset, "arm") == ["ok"]
         headset.put(KEYS.headset_pose, "pose 1")
-        wait_until(lambda: daemon.received("pose 1"), "the authenticated put", timeout_s=2.0)
+        wait_until(lambda: daemon.received("pose 1"), "the authenticated put")
     finally:
         headset.close()
 
@@ -246,7 +246,7 @@ def test_access_control_decides_who_may_command(tmp_path: Path, mode: str) -> No
     states: list[str] = []
     watch = viewer.declare_subscriber(KEYS.state, lambda sample: states.append(sample.payload.to_string()))
     try:
-        wait_until(lambda: len(daemon.peers()) == 3, "three authenticated peers", timeout_s=2.0)
+        wait_until(lambda: len(daemon.peers()) == 3, "three authenticated peers")
         assert replies(cli, "arm") == ["ok"]
         assert replies(headset, "stop") == ["ok"] and replies(headset, "disarm") == ["ok"]
         assert replies(headset, "arm") == [] and replies(headset, "mode") == []
@@ -255,7 +255,7 @@ def test_access_control_decides_who_may_command(tmp_path: Path, mode: str) -> No
         assert put_is_refused(daemon, cli, headset, "cli")  # commanding is not publishing
         intruding_token = viewer.liveliness().declare_token(f"{KEYS.headset_alive}/viewer")
         headset_token = headset.liveliness().declare_token(KEYS.headset_alive)
-        wait_until(lambda: daemon.sees_alive(KEYS.headset_alive), "the headset's token", timeout_s=2.0)
+        wait_until(lambda: daemon.sees_alive(KEYS.headset_alive), "the headset's token")
         time.sleep(0.05)  # the viewer's, declared first, would be in by now
         assert not daemon.sees_alive(f"{KEYS.headset_alive}/viewer")
         intruding_token.undeclare()
@@ -266,7 +266,7 @@ def test_access_control_decides_who_may_command(tmp_path: Path, mode: str) -> No
             daemon.state.put("tick")
             return bool(states)
 
-        wait_until(state_arrived, "the state at the viewer", timeout_s=2.0)
+        wait_until(state_arrived, "the state at the viewer")
     finally:
         watch.undeclare()
         for peer in (cli, headset, viewer):
@@ -473,7 +473,9 @@ def test_the_daemon_takes_poses_and_commands_only_from_authenticated_peers(tmp_p
     config = Config.model_validate(
         {
             "zenoh": {"listen": [endpoint], "security": security.model_dump()},
-            "inputs": {"body": {"kind": "hololens"}},
+            # The pipeline is stepped from this thread between Zenoh calls: a loaded machine
+            # starves it past the default 50 ms body limit (not what this test is about).
+            "inputs": {"body": {"kind": "hololens"}, "body_age_limits": REAL_CLOCK_BODY_AGE_LIMITS},
             "control": {"mode": "body"},
             "task": {"enabled": False},
             "simulated_operator": {"arm_after_s": None},
@@ -504,14 +506,14 @@ def test_the_daemon_takes_poses_and_commands_only_from_authenticated_peers(tmp_p
 
         credentials = client_security(tmp_path, "headset", PASSWORDS["headset"])
         with FakeHeadset(connect=[endpoint], frame="right_handed_z_up", security=credentials) as headset:
-            state = run_for(daemon, headset, 5.0, until=lambda s: s.sources.body.state == "fresh")
+            state = run_for(daemon, headset, 8.0, until=lambda s: s.sources.body.state == "fresh")
             assert state is not None and state.sources.body.state == "fresh"
             assert body.received >= config.safety.reacquire_frames  # a run of valid poses re-acquires it
             operator = ZenohConfig(listen=(endpoint,), security=security)  # `bodylink arm --config`
             replies: list[Any] = []
-            sender = threading.Thread(target=lambda: replies.append(send_command(operator, "arm", None, 2.0)))
+            sender = threading.Thread(target=lambda: replies.append(send_command(operator, "arm", None, 5.0)))
             sender.start()  # the loop must keep ticking to answer it
-            run_for(daemon, headset, 3.0, until=lambda s: not sender.is_alive())
-            sender.join(timeout=3.0)
+            run_for(daemon, headset, 8.0, until=lambda s: not sender.is_alive())
+            sender.join(timeout=8.0)
         assert replies and replies[0] is not None and replies[0].accepted, replies
         assert daemon.pipeline.status == "armed"

@@ -15,6 +15,15 @@ from collections.abc import Callable
 LOOPBACK = "127.0.0.1"
 POLL_TIMEOUT_S = 5.0
 
+# For a daemon on the real clock in a test that is not about these limits: on a loaded two-core
+# test machine a thread can be starved for more than the default 50 ms body limit or the 100 ms
+# watchdog, and every stop latches (the participant never re-arms). The limits themselves have
+# their own tests on the simulated clock.
+REAL_CLOCK_BODY_AGE_LIMITS = {"decelerate_s": 0.5, "zero_s": 1.0, "lost_s": 5.0}
+"""``inputs.body_age_limits`` for real-clock runs [s]."""
+REAL_CLOCK_WATCHDOG_TIMEOUT_S = 1.0
+"""``safety.watchdog_timeout_s`` for real-clock runs [s]."""
+
 
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago (bound to port 0, then released)."""
