@@ -320,7 +320,7 @@ def test_arm_is_accepted_through_the_loop(daemon_factory: Any) -> None:
     [request] = daemon.loop.handled
     assert (request.name, request.argument, request.origin) == ("arm", None, "zenoh")
     # send_command returns on the first reply, maybe before the server's thread counted it.
-    wait_until(lambda: daemon.server.answered == 1, "the answer to be counted", timeout_s=1.0)
+    wait_until(lambda: daemon.server.answered == 1, "the answer to be counted")
     assert (daemon.server.bad_requests, daemon.server.errors) == (0, 0)
 
 

@@ -28,7 +28,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from kit.failure_helpers import HeadsetRig, LoopRun, wait_in_lockstep
-from kit.realtime import wait_for_count, wait_until
+from kit.realtime import wait_until
 from kit.zenoh_loopback import hermetic_config, loopback_endpoint
 from numpy.testing import assert_allclose
 from pydantic import Field
@@ -255,7 +255,9 @@ def test_fm_headset_drop_log_is_rate_limited_and_accounts_for_every_drop(
     for _ in range(burst):
         publisher.put(bad)
         clock.advance(step_s)
-    assert wait_for_count(lambda: source.dropped, burst) == burst
+    # Lossless (BLOCK): every message comes, so wait for all of them, however slowly they come.
+    wait_until(lambda: source.dropped >= burst, "the burst", 10.0)
+    assert source.dropped == burst
     lines = drop_lines(caplog)
     # One line for the first drop, then at most one per interval of daemon time (and one at the edge).
     assert 1 <= len(lines) <= 2 + int(burst * step_s / DROP_SUMMARY_INTERVAL_S)

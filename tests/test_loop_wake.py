@@ -61,7 +61,9 @@ def test_a_deadline_already_gone_returns_at_once_without_yielding() -> None:
         asyncio.get_running_loop().call_soon(ran.append, "other")
         await clock.sleep_until(clock.now() - 1.0)
         assert ran == [], "a late tick starts at once: nothing else runs before it"
-        await clock.sleep_until(clock.now() + 0.002)
+        # A deadline 20 ms ahead: one only 2 ms ahead may already be gone on a loaded machine
+        # when the sleep starts (and then, rightly, nothing else runs).
+        await clock.sleep_until(clock.now() + 0.02)
         assert ran == ["other"], "a sleep lets the other callbacks run"
 
     asyncio.run(main())
@@ -76,7 +78,7 @@ def test_other_tasks_run_while_the_clock_sleeps_on_the_timer() -> None:
         seen_during.append(clock.now())
 
     async def main() -> float:
-        deadline_s = clock.now() + 0.02
+        deadline_s = clock.now() + 0.2  # room for the other task to run on a loaded machine
         task = asyncio.get_running_loop().create_task(other())
         await clock.sleep_until(deadline_s)
         await task

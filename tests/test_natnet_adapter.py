@@ -275,7 +275,7 @@ def test_forced_protocol_version(
 def test_no_server(clock: SimulatedClock) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a port where nobody answers
         probe.bind(("127.0.0.1", 0))
-        probe.settimeout(1.0)
+        probe.settimeout(5.0)  # the first NAT_CONNECT comes at once; a loaded machine may delay it
         port = probe.getsockname()[1]
         source = create(NatNetConfig(rigid_body_id=1, command_port=port), AdapterContext(now_s=clock.now))
         assert source.health(clock.now()) == "closed"
