@@ -206,7 +206,6 @@ def assert_never_fresh_while_unhealthy(states: list[StateMessage], zero_s: float
 # == item 2: a source that says it is not tracked ages like a silent one ===========================
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 @pytest.mark.parametrize("health", ["occluded", "missing"])
 def test_a_bridge_that_flags_its_samples_stops_latches_and_needs_a_rearm(endpoint: str, health: str) -> None:
@@ -235,7 +234,6 @@ def test_a_bridge_that_flags_its_samples_stops_latches_and_needs_a_rearm(endpoin
         assert run.first(lambda s: True, from_s=1.0 + 1.5 * TICK_S).sources.body.state == "unhealthy"
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_natnet_occlusion_ages_the_same_way_and_its_state_is_never_fresh(motive: FakeMotiveServer) -> None:
     run = LoopRun.start(MotiveRig.config(motive))
     with run:
@@ -258,7 +256,6 @@ def test_natnet_occlusion_ages_the_same_way_and_its_state_is_never_fresh(motive:
         assert words == sorted(words, key=["unhealthy", "zero"].index), "unhealthy, then zero by age"
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_a_brief_natnet_occlusion_is_unhealthy_not_fresh_and_does_not_stop(motive: FakeMotiveServer) -> None:
     run = LoopRun.start(MotiveRig.config(motive))
     with run:
@@ -379,7 +376,6 @@ def test_the_age_never_counts_from_a_sample_newer_than_the_newest_healthy_one(
 # == item 3: the jump bound is the daemon's time, not the sender's counter ============================
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_an_inflated_frame_counter_buys_no_jump_and_the_desired_point_never_leaps(endpoint: str) -> None:
     with LoopRun.start(BridgeRig.config(endpoint)) as run:
@@ -416,7 +412,6 @@ def test_an_inflated_frame_counter_buys_no_jump_and_the_desired_point_never_leap
         assert last_armed.sources.body.state == "fresh"
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_a_lasting_jump_with_an_inflated_counter_is_rejected_frame_after_frame_and_stops(
     endpoint: str,
@@ -448,7 +443,6 @@ def test_a_lasting_jump_with_an_inflated_counter_is_rejected_frame_after_frame_a
         assert_latched_until_rearm(run, ended.t, 1.4)
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_a_genuine_fast_motion_of_a_slow_sender_is_followed(endpoint: str) -> None:
     """A 33 Hz sender (every 30 ms) and a trunk at 1.8 m/s: 5.4 cm a frame, beyond the 5 cm that

@@ -203,7 +203,6 @@ def endpoint() -> str:
 # == 1. body marker occluded / missing ================================================================
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 @pytest.mark.parametrize("lost_as", ["occluded", "missing"])
 def test_fm01_natnet_body_lost_stops_latches_and_reanchors(motive: FakeMotiveServer, lost_as: str) -> None:
     run, rig = motive_run(motive)
@@ -272,7 +271,6 @@ def test_fm01_source_without_new_samples_ramps_then_zero_then_latches() -> None:
         assert_reanchored(run, 2.2)
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_fm01_brief_natnet_occlusion_under_the_stale_limit_does_not_stop(motive: FakeMotiveServer) -> None:
     run, rig = motive_run(motive)
     with run:
@@ -283,7 +281,6 @@ def test_fm01_brief_natnet_occlusion_under_the_stale_limit_does_not_stop(motive:
         assert run.statuses(0.25, 1.3 - TICK_S) == ["armed"]
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_fm01_natnet_occlusion_stop_ramps_within_the_stop_deceleration(motive: FakeMotiveServer) -> None:
     run, rig = motive_run(motive)
     with run:
@@ -304,7 +301,6 @@ def test_fm01_natnet_occlusion_stop_ramps_within_the_stop_deceleration(motive: F
 # == 2. body pose stale ===============================================================================
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_fm02_motive_paused_stops_showing_age_and_last_frame(motive: FakeMotiveServer) -> None:
     run, rig = motive_run(motive)
     with run:
@@ -408,7 +404,6 @@ def test_fm03_a_lasting_nan_stream_is_a_stale_body_and_a_controlled_stop() -> No
         assert_stop_then_zero(run, ended, 1.6)
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_fm03_natnet_nan_frame_is_dropped_and_counted(motive: FakeMotiveServer) -> None:
     run, rig = motive_run(motive)
     with run:
@@ -664,7 +659,6 @@ def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_fm05_lasting_marker_swap_goes_stale_stops_and_reacquires_where_it_is(
     motive: FakeMotiveServer,
 ) -> None:
@@ -859,7 +853,6 @@ def test_fm06_stuck_spacemouse_value_is_exactly_zero_beyond_the_zero_age() -> No
 # == 7. HoloLens stream lost / re-localised ===========================================================
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_fm07_hololens_stream_lost_stops_and_latches(endpoint: str) -> None:
     from apps.fake_headset import FakeHeadset
@@ -895,7 +888,6 @@ def test_fm07_hololens_stream_lost_stops_and_latches(endpoint: str) -> None:
         assert_reanchored(run, 1.45)
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_fm07_hololens_relocalization_stops_using_it_and_latches(endpoint: str) -> None:
     from apps.fake_headset import FakeHeadset
@@ -939,7 +931,6 @@ def test_fm07_hololens_relocalization_stops_using_it_and_latches(endpoint: str) 
         assert_reanchored(run, 1.0 + report_s + 0.1)
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_fm07_hololens_relocalization_stop_ramps(endpoint: str) -> None:
     from apps.fake_headset import FakeHeadset
@@ -961,7 +952,6 @@ def test_fm07_hololens_relocalization_stop_ramps(endpoint: str) -> None:
 # == 8. Zenoh peer lost / restarted / delayed burst ===================================================
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_fm08_bridge_peer_lost_then_restarted_needs_fresh_data_and_a_rearm(endpoint: str) -> None:
     with LoopRun.start(BridgeRig.config(endpoint)) as run:
@@ -994,7 +984,6 @@ def test_fm08_bridge_peer_lost_then_restarted_needs_fresh_data_and_a_rearm(endpo
         assert_reanchored(run, 1.45)
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_fm08_a_delayed_burst_counts_as_its_newest_sample_only(endpoint: str) -> None:
     with LoopRun.start(BridgeRig.config(endpoint)) as run:
@@ -1035,7 +1024,6 @@ def test_fm08_a_delayed_burst_counts_as_its_newest_sample_only(endpoint: str) ->
         assert run.tap.all_finite()
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_fm08_a_burst_after_a_stop_neither_resumes_nor_reacquires(endpoint: str) -> None:
     with LoopRun.start(BridgeRig.config(endpoint)) as run:
@@ -1084,7 +1072,6 @@ def _natnet_garbage(server: FakeMotiveServer) -> list[bytes]:
     ]
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_fm09_malformed_natnet_packets_are_dropped_and_never_keep_the_body_alive(
     motive: FakeMotiveServer,
 ) -> None:
@@ -1168,7 +1155,6 @@ def _zenoh_garbage(valid: dict[str, Any]) -> list[bytes]:
     ]
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_fm09_malformed_headset_payloads_are_dropped_and_never_keep_the_body_alive(endpoint: str) -> None:
     from apps.fake_headset import FakeHeadset
@@ -1190,7 +1176,6 @@ def test_fm09_malformed_headset_payloads_are_dropped_and_never_keep_the_body_ali
         _assert_garbage_kept_nothing_alive(run)
 
 
-@pytest.mark.realtime  # Zenoh, fed in lockstep with wall-time waits
 @zenoh_required
 def test_fm09_malformed_bridge_payloads_are_dropped_and_never_keep_the_body_alive(endpoint: str) -> None:
     with LoopRun.start(BridgeRig.config(endpoint)) as run:

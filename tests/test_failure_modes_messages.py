@@ -382,7 +382,6 @@ def test_drop_reasons_are_short_machine_words(payload: bytes, reason: str) -> No
 # -- the daemon on a Unity headset: arming needs the liveliness token ----------------------------------
 
 
-@pytest.mark.realtime  # Zenoh sessions, waits in wall time
 def test_fm_arming_on_a_unity_headset_needs_its_liveliness_token(endpoint: str) -> None:
     with (
         LoopRun.start(HeadsetRig.config(endpoint)) as run,

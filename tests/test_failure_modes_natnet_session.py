@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from kit.failure_helpers import LoopRun, MotiveRig, speed, wait_in_lockstep
+from kit.failure_helpers import WAIT_TIMEOUT_S, LoopRun, MotiveRig, speed, wait_in_lockstep
 
 from adapters.natnet.client import NatNetBodySource, create
 from adapters.natnet.config import NatNetConfig
@@ -170,7 +170,7 @@ def replies(run: LoopRun) -> list[tuple[float, bool, str | None]]:
     return out
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
+@pytest.mark.realtime  # the handshake goes at wall pace (a tick's length per tick): re-armed by 3.5 s
 @pytest.mark.parametrize("scene", SCENES)
 def test_restart_with_other_ids_never_follows_another_body(scene: str) -> None:
     thorax_id, others = SCENES[scene]
@@ -287,7 +287,6 @@ def wait_resolved(source: NatNetBodySource, after_session: int) -> None:
     )
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_restart_resolves_the_thorax_under_its_new_id(
     motive: FakeMotiveServer, open_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
@@ -308,7 +307,6 @@ def test_restart_resolves_the_thorax_under_its_new_id(
     assert source.health(clock.now()) is None
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_thorax_recreated_under_a_new_id_is_found_without_a_daemon_restart(
     motive: FakeMotiveServer, open_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
@@ -324,7 +322,6 @@ def test_thorax_recreated_under_a_new_id_is_found_without_a_daemon_restart(
     assert source.health(clock.now()) is None  # not "missing" for ever at the old id
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_frame_counter_restart_alone_requests_the_model_list(
     motive: FakeMotiveServer, open_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:
@@ -344,7 +341,7 @@ def test_frame_counter_restart_alone_requests_the_model_list(
     motive.restart(REASSIGNED, forget_clients=False)
     first = deliver(source, motive)
     assert first.frame_number == 1 and source.samples_received == received, "the wand's frame was used"
-    assert motive.wait_for_requests(MessageId.REQUEST_MODELDEF, model_requests + 1)
+    assert motive.wait_for_requests(MessageId.REQUEST_MODELDEF, model_requests + 1, WAIT_TIMEOUT_S)
     wait_resolved(source, session)
     assert source.binding.body_id == 3
     assert motive.requests[MessageId.NAT_CONNECT] == connects
@@ -378,7 +375,6 @@ TRIGGERS: dict[str, Callable[[NatNetBodySource, FakeMotiveServer, SimulatedClock
 }
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 @pytest.mark.parametrize("trigger", TRIGGERS)
 def test_no_sample_between_a_session_change_and_the_model_definitions(
     trigger: str,
@@ -394,7 +390,8 @@ def test_no_sample_between_a_session_change_and_the_model_definitions(
     held = source.latest(0.0)
     assert held is not None
     received = source.samples_received
-    assert motive.wait_for_requests(MessageId.REQUEST_MODELDEF, model_requests + 1), "no model request"
+    asked = motive.wait_for_requests(MessageId.REQUEST_MODELDEF, model_requests + 1, WAIT_TIMEOUT_S)
+    assert asked, "no model request"
     for _ in range(5):
         deliver(source, motive)  # the wand at the thorax's old id: none of it may be used
         assert source.samples_received == received
@@ -408,7 +405,6 @@ def test_no_sample_between_a_session_change_and_the_model_definitions(
     assert_sample_is(source, frame, REASSIGNED[0])
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_a_configured_id_is_used_only_while_it_names_the_same_body(
     motive: FakeMotiveServer, open_source: Callable[..., NatNetBodySource], clock: SimulatedClock
 ) -> None:

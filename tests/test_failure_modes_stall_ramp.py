@@ -338,7 +338,6 @@ def largest_step_rad_s(commands: np.ndarray) -> float:
     return float(np.max(np.abs(np.diff(commands, axis=0)))) if len(commands) > 1 else 0.0
 
 
-@pytest.mark.realtime  # UDP, fed in lockstep with wall-time waits
 def test_a_stale_body_stop_ramps_to_exactly_zero_at_the_zero_deadline_without_a_step(
     motive: FakeMotiveServer,
 ) -> None:

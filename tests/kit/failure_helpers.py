@@ -302,7 +302,10 @@ def speed(state: StateMessage) -> float:
 
 # -- real adapters fed in lockstep ----------------------------------------------------------------
 
-WAIT_TIMEOUT_S = 3.0
+# A hang guard, not a deadline: the loop is on the simulated clock and waits for every frame, so a
+# slow delivery only lengthens the run; the bound is reached only by a frame that never comes
+# (a broken adapter or rig). So the rig tests run beside other tests, not in the realtime pass.
+WAIT_TIMEOUT_S = 10.0
 LOCKSTEP_POLL_S = 0.0002  # the loop waits for every frame: a coarse poll would pace the run
 # :func:`kit.realtime.wait_until` as the rigs wait: every tick, briefly, polling finely.
 wait_in_lockstep = functools.partial(wait_until, timeout_s=WAIT_TIMEOUT_S, poll_s=LOCKSTEP_POLL_S)
