@@ -26,7 +26,7 @@ from common.arrays import FloatArray
 from common.config_base import StrictModel, TransformConfig
 from common.registration import RigidRegistration
 from common.rotations import quat_to_matrix
-from daemon.config.loader import ConfigError, _StrictLoader
+from daemon.config.strict_yaml import ConfigError, read_yaml
 
 TransformName = Literal["motive_in_world", "headset_world_in_world", "base_in_world"]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -159,20 +159,72 @@ def parse_calibration(data: Any, source: str = "<calibration>") -> CalibrationFi
 
 def load_calibration(path: str | Path) -> CalibrationFile:
     """Read and validate a calibration file (YAML, duplicate keys refused; JSON is YAML too)."""
-    source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as error:
-        raise ConfigError(source, [f"cannot read the file: {error.strerror or error}"]) from None
-    try:
-        data = yaml.load(text, Loader=_StrictLoader)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        raise ConfigError(
-            source, [f"YAML syntax error at {where}{getattr(error, 'problem', error)}"]
-        ) from None
-    return parse_calibration(data, source)
+    return parse_calibration(read_yaml(path), str(path))
+
+
+# Where a config may name a calibration file instead of typing the transform: the key path, the
+# transform it must hold, and the backends it may serve.
+CALIBRATED_KEYS: tuple[tuple[tuple[str, ...], TransformName], ...] = (
+    (("inputs", "body", "motive_in_world"), "motive_in_world"),
+    (("inputs", "body", "headset_world_in_world"), "headset_world_in_world"),
+    (("robot", "base_pose_in_world"), "base_in_world"),
+)
+
+
+def expand_calibrations(data: Any, folder: Path, source: str) -> Any:
+    """A raw config with every ``{calibration: FILE}`` registration replaced by that file's transform.
+
+    ``FILE`` is relative to the config's ``folder``. Refused, naming the key, the file and why: a file
+    that does not load (``load_calibration``'s own errors), one that registers another frame, and a
+    loopback rehearsal's file in a config that drives a real arm (``robot.adapter.kind`` not
+    ``fake``). Anything else is left as it is, for the config's own validation.
+    """
+    if not isinstance(data, dict):
+        return data
+    problems: list[str] = []
+    for path, transform_name in CALIBRATED_KEYS:
+        parent: Any = data
+        for part in path[:-1]:
+            parent = parent.get(part) if isinstance(parent, dict) else None
+        value = parent.get(path[-1]) if isinstance(parent, dict) else None
+        if not (isinstance(value, dict) and "calibration" in value):
+            continue
+        key, file = ".".join(path), value["calibration"]
+        if len(value) > 1:
+            others = ", ".join(sorted(str(name) for name in value if name != "calibration"))
+            problems.append(
+                f"{key}.calibration = {file!r}: the file holds the whole transform; give it alone, "
+                f"without {others}"
+            )
+            continue
+        if not isinstance(file, str) or not file:
+            problems.append(f"{key}.calibration = {file!r}: must be the path of a calibration file")
+            continue
+        file_path = Path(file) if Path(file).is_absolute() else folder / file
+        try:
+            calibration = load_calibration(file_path)
+        except ConfigError as error:
+            problems.extend(f"{key}.calibration = {file!r}: {line}" for line in str(error).splitlines())
+            continue
+        if calibration.transform_name != transform_name:
+            problems.append(
+                f"{key}.calibration = {file!r}: the file registers {calibration.transform_name}, "
+                f"this key needs {transform_name}"
+            )
+            continue
+        robot = data.get("robot")
+        adapter = robot.get("adapter") if isinstance(robot, dict) else None
+        robot_kind = adapter.get("kind", "fake") if isinstance(adapter, dict) else "fake"
+        if calibration.backend == "loopback" and robot_kind != "fake":
+            problems.append(
+                f"{key}.calibration = {file!r}: a loopback rehearsal's calibration (backend loopback) "
+                f"never serves a real arm (robot.adapter.kind {robot_kind!r})"
+            )
+            continue
+        parent[path[-1]] = calibration.transform.model_dump(mode="json")
+    if problems:
+        raise ConfigError(source, problems)
+    return data
 
 
 def save_calibration(calibration: CalibrationFile, path: str | Path) -> None:

@@ -14,39 +14,12 @@ import typing
 from pathlib import Path
 from typing import Any
 
-import yaml
 from pydantic import BaseModel, ValidationError
 
-from common.errors import BodylinkError
+from daemon.config.calibration import expand_calibrations
 from daemon.config.models import Config
-
-
-class ConfigError(BodylinkError):
-    """A config that cannot be used; ``problems`` holds one line per problem."""
-
-    def __init__(self, source: str, problems: list[str]) -> None:
-        self.source = source
-        self.problems = problems
-        super().__init__(
-            "\n".join(f"{source}: {problem}" for problem in problems), source=source, problems=problems
-        )
-
-
-class _StrictLoader(yaml.SafeLoader):
-    """A safe loader that refuses duplicate keys."""
-
-
-def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[Any, Any]:
-    mapping: dict[Any, Any] = {}
-    for key_node, value_node in node.value:
-        key = loader.construct_object(key_node)
-        if key in mapping:
-            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
-        mapping[key] = loader.construct_object(value_node, deep=True)
-    return mapping
-
-
-_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+from daemon.config.strict_yaml import ConfigError as ConfigError
+from daemon.config.strict_yaml import read_yaml
 
 
 def _fields_at(path: tuple[str | int, ...]) -> tuple[tuple[str | int, ...], list[str] | None]:
@@ -217,21 +190,12 @@ def _resolve_files(config: Config, folder: Path) -> Config:
 def load_config(path: str | Path | None) -> Config:
     """Load and validate ``path``; ``None`` gives the built-in defaults (the loopback backend).
 
-    Relative file paths inside (Zenoh secrets, TLS files, the recording) are taken relative to the
-    config file's folder.
+    Relative file paths inside (Zenoh secrets, TLS files, the recording, calibration files) are taken
+    relative to the config file's folder. A registration given as ``{calibration: FILE}`` is that
+    file's transform (:func:`daemon.config.calibration.expand_calibrations`).
     """
     if path is None:
         return Config()
-    source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as error:
-        raise ConfigError(source, [f"cannot read the file: {error.strerror or error}"]) from None
-    try:
-        data = yaml.load(text, Loader=_StrictLoader)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        problem = getattr(error, "problem", None) or str(error)
-        raise ConfigError(source, [f"YAML syntax error at {where}{problem}"]) from None
-    return _resolve_files(parse_config(data, source), Path(path).parent)
+    source, folder = str(path), Path(path).parent
+    data = expand_calibrations(read_yaml(path), folder, source)
+    return _resolve_files(parse_config(data, source), folder)
