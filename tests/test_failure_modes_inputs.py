@@ -74,10 +74,13 @@ from kit.failure_helpers import (
     speed,
 )
 
+from adapters import registry
 from adapters.base import JoystickSample, PoseSample
 from adapters.natnet.fake_motive import FakeMotiveServer
 from adapters.natnet.packets import MessageId, encode_frame_of_data, encode_packet
+from adapters.registry import AdapterContext
 from common.rotations import RigidPose
+from daemon.config.models import Config
 from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.state import StateMessage, decode_state, encode_state
 
@@ -710,30 +713,47 @@ def test_fm05_lasting_marker_swap_goes_stale_stops_and_reacquires_where_it_is(
 
 
 class SpaceMouseRig:
-    """The real SpaceMouse adapter on a stand-in HID bus, read once per tick (``poll_once``)."""
+    """The real SpaceMouse adapter on a stand-in HID bus as the loop's joystick, read once per tick
+    (``poll_once``).
 
-    def __init__(self, run: LoopRun) -> None:
+    :meth:`start` builds the loop with this adapter in its joystick slot (by injection: the daemon
+    builds, opens and closes it, as it does a configured SpaceMouse).
+    """
+
+    def __init__(self) -> None:
         pytest.importorskip("pyspacemouse", reason="the spacemouse extra is not installed")
         from kit.spacemouse_fakes import StandInHidBus, StandInHidDevice
 
-        from adapters.registry import AdapterContext
         from adapters.spacemouse.config import SpaceMouseConfig
-        from adapters.spacemouse.device import SpaceMouseSource
 
-        self.run = run
         self.device = StandInHidDevice()
         self.bus = StandInHidBus(self.device)
         self.config = SpaceMouseConfig()
-        self.source = SpaceMouseSource(
-            self.config,
-            AdapterContext(now_s=run.daemon.clock.now),
-            enumerate_hid=self.bus.enumerate,
-            start_reader=False,
-        )
-        self.source.open()
-        run.pipeline.inputs.joystick = self.source
+        self._source: Any = None
         self.push: tuple[int, int, int] | None = None  # raw HID translation, repeated every tick
+
+    def _create(self, slot: str, slot_config: Any, context: AdapterContext) -> Any:
+        if slot != "joystick":
+            return registry.create(slot, slot_config, context)
+        from adapters.spacemouse.device import SpaceMouseSource
+
+        self._source = SpaceMouseSource(
+            self.config, context, enumerate_hid=self.bus.enumerate, start_reader=False
+        )
+        return self._source
+
+    def start(self, config: Config) -> LoopRun:
+        """The loop on the simulated clock, its joystick this adapter."""
+        run = LoopRun.start(config, create_adapter=self._create)
+        assert run.joystick is self._source, "the pipeline reads the injected adapter"
         run.every_tick.append(self.feed)
+        return run
+
+    @property
+    def source(self) -> Any:
+        """The adapter the daemon built (after :meth:`start`)."""
+        assert self._source is not None, "start() builds it"
+        return self._source
 
     def feed(self, now_s: float) -> None:
         from kit.spacemouse_fakes import translation_report
@@ -750,13 +770,10 @@ class SpaceMouseRig:
 
         self.device = self.bus.plug(StandInHidDevice(path="hidraw-standin-replugged"))
 
-    def close(self) -> None:
-        self.source.close()
-
 
 def test_fm06_spacemouse_unplugged_mid_motion_stops_and_resumes_only_from_rest() -> None:
-    with LoopRun.start(loopback_config("joystick", task={"enabled": False})) as run:
-        mouse = SpaceMouseRig(run)
+    mouse = SpaceMouseRig()
+    with mouse.start(loopback_config("joystick", task={"enabled": False})) as run:
         run.arm_at(0.1)
         run.at(0.15, setter(mouse, "push", (0, 0, 0)))  # touched: seen at rest once
         run.at(0.2, setter(mouse, "push", (200, 0, 0)))
@@ -768,7 +785,6 @@ def test_fm06_spacemouse_unplugged_mid_motion_stops_and_resumes_only_from_rest()
         run.arm_at(2.85)
         run.at(2.9, setter(mouse, "push", (200, 0, 0)))
         run.run(3.2)
-        mouse.close()
 
         assert_moving(run, 0.99, 0.05)
         began, ended = stop_window(run, 1.0)
@@ -796,8 +812,8 @@ def test_fm06_spacemouse_unplugged_mid_motion_stops_and_resumes_only_from_rest()
 
 
 def test_fm06_stuck_spacemouse_value_stops_and_resumes_only_from_rest() -> None:
-    with LoopRun.start(loopback_config("joystick", task={"enabled": False})) as run:
-        mouse = SpaceMouseRig(run)
+    mouse = SpaceMouseRig()
+    with mouse.start(loopback_config("joystick", task={"enabled": False})) as run:
         limits = run.daemon.config.inputs.joystick_age_limits
         run.arm_at(0.1)
         run.at(0.15, setter(mouse, "push", (0, 0, 0)))
@@ -815,7 +831,6 @@ def test_fm06_stuck_spacemouse_value_stops_and_resumes_only_from_rest() -> None:
         run.arm_at(1.8)
         run.at(1.85, setter(mouse, "push", (0, 200, 0)))
         run.run(2.2)
-        mouse.close()
 
         began, ended = stop_window(run, 1.0)
         assert began.status == "stopping" and began.stop_reason == "joystick_stale"
@@ -836,15 +851,14 @@ def test_fm06_stuck_spacemouse_value_stops_and_resumes_only_from_rest() -> None:
 
 
 def test_fm06_stuck_spacemouse_value_is_exactly_zero_beyond_the_zero_age() -> None:
-    with LoopRun.start(loopback_config("joystick", task={"enabled": False})) as run:
-        mouse = SpaceMouseRig(run)
+    mouse = SpaceMouseRig()
+    with mouse.start(loopback_config("joystick", task={"enabled": False})) as run:
         limits = run.daemon.config.inputs.joystick_age_limits
         run.arm_at(0.1)
         run.at(0.15, setter(mouse, "push", (0, 0, 0)))
         run.at(0.2, setter(mouse, "push", (350, 0, 0)))  # full deflection
         run.at(1.0, setter(mouse, "push", None))  # the last report was at 1.0 s
         run.run(1.4)
-        mouse.close()
         assert_moving(run, 0.99, 0.1)
         late = run.tap.commands(1.0 + limits.zero_s + TICK_S, 1.4 - TICK_S)
         assert not np.any(late), "a joystick value older than zero_s commands exactly zero"
