@@ -768,7 +768,8 @@ class SpaceMouseRig:
     def replug(self) -> None:
         from kit.spacemouse_fakes import StandInHidDevice
 
-        self.device = self.bus.plug(StandInHidDevice(path="hidraw-standin-replugged"))
+        self.device = StandInHidDevice(path="hidraw-standin-replugged")
+        self.bus.plug(self.device)
 
 
 def test_fm06_spacemouse_unplugged_mid_motion_stops_and_resumes_only_from_rest() -> None:
