@@ -1,8 +1,9 @@
 """The test kit: what more than one test file needs, once.
 
 - :mod:`kit.realtime`: :func:`~kit.realtime.free_port` and :func:`~kit.realtime.wait_until` (a
-  bounded wall-clock wait on a condition, for threads, child processes and Zenoh) and
-  :func:`~kit.realtime.wait_for_count`.
+  bounded wall-clock wait on a condition, for threads, child processes and Zenoh),
+  :func:`~kit.realtime.wait_for_count`, and the relaxed body age limits and watchdog timeout of a
+  real-clock daemon in a test that is not about them.
 - :mod:`kit.robot_tap`: :class:`~kit.robot_tap.RobotTap`, the recording robot adapter, and
   :func:`~kit.robot_tap.tapping`, which makes a daemon build its robot slot as one.
 - :mod:`kit.zenoh_loopback`: hermetic Zenoh session configs on loopback endpoints.
