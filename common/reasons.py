@@ -81,7 +81,8 @@ class RobotProblem(StrEnum):
 class LimitReason(StrEnum):
     """What scaled, halted or replaced this tick's values on their way out: the control law
     (``daemon.control``), the output limiter (``daemon.limit``) and the state shown
-    (``daemon.report``); in the tick's reasons (``command_non_finite`` is also a fault)."""
+    (``daemon.report``); in the tick's reasons (``command_non_finite`` is also a fault, a ``qp_*``
+    failure of the QP servo the reason of a controlled stop)."""
 
     LINK_HOLDING = "link_holding"
     SPEED_LIMITED = "speed_limited"  # the servo's own caps
@@ -103,6 +104,10 @@ class LimitReason(StrEnum):
     OUTPUT_RESCALED = "output_rescaled"
     OUTPUT_NON_FINITE = "output_non_finite"
     DISPLAY_NON_FINITE = "display_non_finite"  # display_non_finite:<field>, shown as zero
+    QP_INFEASIBLE = "qp_infeasible"  # the QP servo's constraints cannot all hold: a controlled stop
+    QP_MAX_ITERATIONS = "qp_max_iterations"  # the QP solve reached its iteration cap: a controlled stop
+    QP_TIME_LIMIT = "qp_time_limit"  # the QP solve took longer than control.qp.time_limit_s: a stop
+    QP_FAILED = "qp_failed"  # any other failed QP solve (non-finite inputs or result): a controlled stop
 
 
 class StopProgress(StrEnum):

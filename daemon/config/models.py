@@ -48,6 +48,53 @@ class LoopConfig(StrictModel):
     )
 
 
+class ArmPointConfig(StrictModel):
+    """A point of the arm that the QP servo keeps out of the keep-out boxes: a link frame's origin,
+    with a sphere of ``radius_m`` around it (the boxes are grown by it)."""
+
+    frame: str = Field(min_length=1, description="a link frame of the robot model (its URDF link name)")
+    radius_m: float = Field(ge=0.0, le=0.5, description="radius of the sphere kept out around the point [m]")
+
+
+# The effector, the wrist and the elbow of each model, with radii that cover the links around them:
+# what ``control.qp.arm_points: null`` means. The frames are links of daemon/control/models/*.urdf.
+DEFAULT_ARM_POINTS: dict[str, tuple[ArmPointConfig, ...]] = {
+    "gen3": (
+        ArmPointConfig(frame="end_effector_link", radius_m=0.05),
+        ArmPointConfig(frame="spherical_wrist_2_link", radius_m=0.06),
+        ArmPointConfig(frame="forearm_link", radius_m=0.07),
+    ),
+    "jaco2": (
+        ArmPointConfig(frame="end_effector", radius_m=0.05),
+        ArmPointConfig(frame="j2s6s200_link_5", radius_m=0.06),
+        ArmPointConfig(frame="j2s6s200_link_3", radius_m=0.07),
+    ),
+}
+
+
+class QpConfig(StrictModel):
+    """The QP servo (``control.solver: qp``): its posture task, the arm points kept out of the
+    keep-out boxes, and the solver's caps."""
+
+    posture_weight: float = Field(
+        0.001, ge=0.0, le=1.0, description="weight of the pull toward the model's start posture (redundancy)"
+    )
+    arm_points: tuple[ArmPointConfig, ...] | None = Field(
+        None,
+        description="points kept out of the keep-out boxes; null: the model's effector, wrist and elbow",
+    )
+    activation_distance_m: float = Field(
+        0.1, gt=0.0, le=1.0, description="a point this close to a grown box gets its constraint [m]"
+    )
+    gamma: float = Field(
+        0.02, gt=0.0, le=1.0, description="share of the distance to a box face a point may close per tick"
+    )
+    max_iterations: int = Field(100, ge=1, le=10000, description="solver iteration cap per tick")
+    time_limit_s: float = Field(
+        0.002, gt=0.0, le=0.05, description="a solve that takes longer is a failure and a stop [s]"
+    )
+
+
 class ControlConfig(StrictModel):
     mode: ControlMode = Field("dual", description="joystick | body | dual (the paper's three modes)")
     gain_per_s: float = Field(0.5, gt=0.0, le=5.0, description="resolved-rate gain k [1/s]")
@@ -66,6 +113,10 @@ class ControlConfig(StrictModel):
     joint_limit_margin_rad: float = Field(
         0.1, ge=0.05, le=0.5, description="motion toward a joint limit stops this far from it [rad]"
     )
+    solver: Literal["dls", "qp"] = Field(
+        "dls", description="dls: damped pseudo-inverse | qp: constrained QP (joint limits, keep-out boxes)"
+    )
+    qp: QpConfig = Field(default_factory=QpConfig)
 
 
 RobotAdapterConfig = Annotated[FakeRobotConfig | KortexRobotConfig, Field(discriminator="kind")]

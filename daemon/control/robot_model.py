@@ -167,3 +167,46 @@ class RobotModel:
         jacobian_in_world[:3] = base.rotation @ jacobian[:3]
         jacobian_in_world[3:] = base.rotation @ jacobian[3:]
         return pose, jacobian_in_world
+
+    @property
+    def frame_names(self) -> tuple[str, ...]:
+        """The names of the model's link frames (the URDF's links), base first."""
+        return tuple(str(frame.name) for frame in self._model.frames if frame.type == pin.FrameType.BODY)
+
+    def frame_id(self, frame_name: str) -> int:
+        """Pinocchio's id of the link frame ``frame_name``.
+
+        Raises:
+            ValueError: naming the frame and the link frames the model has.
+        """
+        if frame_name not in self.frame_names:
+            raise ValueError(
+                f"{self.name} has no link frame {frame_name!r}; its frames: {', '.join(self.frame_names)}"
+            )
+        return int(self._model.getFrameId(frame_name, pin.FrameType.BODY))
+
+    def frame_points_and_jacobians(
+        self, joint_positions_rad: FloatArray, frame_ids: tuple[int, ...]
+    ) -> list[tuple[FloatArray, FloatArray]]:
+        """Position [m] and 3 x n linear Jacobian of each frame's origin, in W, from one kinematics pass.
+
+        The Jacobian maps joint velocities [rad/s] to the origin's linear velocity in W [m/s]: the
+        same world alignment as the first three rows of :meth:`effector_pose_and_jacobian`.
+        """
+        q = self.configuration(joint_positions_rad)
+        pin.computeJointJacobians(self._model, self._data, q)
+        pin.updateFramePlacements(self._model, self._data)
+        base = self._base_in_world
+        points: list[tuple[FloatArray, FloatArray]] = []
+        for frame_id in frame_ids:
+            position = np.array(self._data.oMf[frame_id].translation, dtype=np.float64)
+            linear = np.array(
+                pin.getFrameJacobian(
+                    self._model, self._data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+                )[:3]
+            )
+            if base is not None:
+                position = base.rotation @ position + base.position
+                linear = base.rotation @ linear
+            points.append((position, linear))
+        return points
