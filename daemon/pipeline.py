@@ -108,7 +108,7 @@ class ControlPipeline:
         self.supervisor = SafetySupervisor()
         self.output_limits = OutputLimits.from_config(config, model)
         self.control_law = LinkController(
-            config, self.output_limits.servo_limits, self.output_limits.allowed_space
+            config, self.output_limits.servo_limits, self.output_limits.allowed_space, model
         )
         self._last_t_s: float | None = None
         self._previous_command = np.zeros(model.joint_count)
@@ -262,7 +262,11 @@ class ControlPipeline:
             sensed.feedback.positions_rad,
             sensed.dt_s,
             reasons,
+            self._previous_command,
         )
+        if self.control_law.failure is not None:
+            # A failed QP solve: its zero command goes through the limiter, and a controlled stop.
+            self.supervisor.stop(self.control_law.failure, sensed.now_s)
         return Control(link_output, raw, tuple(reasons))
 
     # 4. Limit: the output limiter, always, as the last stage before the robot ----------------------

@@ -8,7 +8,10 @@ it decides when that is and limits whatever it asks for (``daemon.limit``).
   never makes the arm lurch toward an old point;
 - :meth:`step` advances the link (Eqs. 3-6), clamps the desired point into the workspace box and out
   of the keep-out boxes (written back into the link, so the joystick does not wind up beyond the
-  boundary), and servos the effector toward it;
+  boundary), and servos the effector toward it: by the damped pseudo-inverse (``control.solver: dls``)
+  or by the QP servo (``qp``: joint limits and keep-out boxes for several arm points as constraints;
+  a failed solve is a zero command, its reason appended and kept in :attr:`LinkController.failure`
+  for the pipeline to stop on);
 - :meth:`held_output` is what the display shows while not armed.
 """
 
@@ -21,7 +24,9 @@ from common.rotations import Mat3, RigidPose
 from common.vocabulary import ControlMode
 from daemon.config.models import Config
 from daemon.control.allowed_space import AllowedSpace
+from daemon.control.qp_servo import Failed, QpServo
 from daemon.control.resolved_rate import ServoLimits, resolved_rate
+from daemon.control.robot_model import RobotModel
 from daemon.control.virtual_link import LinkOutput, VirtualLink
 from daemon.sense.input_frame import InputFrame
 
@@ -33,9 +38,19 @@ class LinkController:
         config: the validated configuration (control gains and caps).
         servo_limits: the caps of the servo (joint and Cartesian speeds, joint limits).
         allowed_space: where the desired point may be (workspace minus keep-out boxes, in W).
+        model: the arm's kinematics, which the QP servo needs (``control.solver: qp``) for its arm points.
+
+    Raises:
+        ValueError: the QP servo without a model, or an arm point's frame that is not in the model.
     """
 
-    def __init__(self, config: Config, servo_limits: ServoLimits, allowed_space: AllowedSpace) -> None:
+    def __init__(
+        self,
+        config: Config,
+        servo_limits: ServoLimits,
+        allowed_space: AllowedSpace,
+        model: RobotModel | None = None,
+    ) -> None:
         control = config.control
         self._gain_per_s = control.gain_per_s
         self._damping = control.damping
@@ -44,11 +59,21 @@ class LinkController:
         self.mode: ControlMode = control.mode
         self._link: VirtualLink | None = None
         self._desired_rotation_in_world: Mat3 | None = None
+        self._qp: QpServo | None = None
+        if control.solver == "qp":
+            if model is None:
+                raise ValueError("control.solver = 'qp': the QP servo needs the robot model")
+            self._qp = QpServo.from_config(config, model, servo_limits, allowed_space.keep_out)
+        self._last_raw_rad_s: np.ndarray | None = None
+        self.failure: str | None = None  # the QP servo's failure of the last step, None when it solved
 
     def anchor(self, effector_pose_in_world: RigidPose) -> None:
         """t0: the desired pose starts at the effector, orientation held from here on (Eq. 2)."""
         self._link = VirtualLink(self.mode, effector_pose_in_world.position)
         self._desired_rotation_in_world = effector_pose_in_world.rotation.copy()
+        self._last_raw_rad_s = None
+        if self._qp is not None:
+            self._qp.reset()  # the warm start belongs to the motion before
 
     def set_mode(self, mode: ControlMode) -> None:
         """Switch mode; the link re-anchors at the desired point (no jump)."""
@@ -69,11 +94,14 @@ class LinkController:
         joint_positions_rad: np.ndarray,
         dt_s: float,
         reasons: list[str],
+        previous_command_rad_s: np.ndarray | None = None,
     ) -> tuple[LinkOutput, np.ndarray]:
         """One armed tick: the link's output and the servo's raw joint velocities [rad/s].
 
-        Reasons that act (``link_holding``, ``target_workspace:z_max``, ``speed_limited``) are
-        appended to ``reasons``.
+        Reasons that act (``link_holding``, ``target_workspace:z_max``, ``speed_limited``, a QP
+        failure such as ``qp_infeasible``) are appended to ``reasons``. ``previous_command_rad_s`` is
+        the command sent last tick (the QP's acceleration window is around it); None: the servo's own
+        last output (zero after an arm).
         """
         link, rotation = self._link, self._desired_rotation_in_world
         if link is None or rotation is None:
@@ -88,6 +116,35 @@ class LinkController:
             link_output = LinkOutput(
                 desired, link_output.link_in_body, link_output.joystick_velocity_in_world, link_output.holding
             )
+        self.failure = None
+        if self._qp is not None:
+            previous = previous_command_rad_s
+            if previous is None:
+                previous = (
+                    self._last_raw_rad_s
+                    if self._last_raw_rad_s is not None
+                    else np.zeros_like(joint_positions_rad)
+                )
+            result = self._qp.step(
+                effector_pose_in_world,
+                jacobian,
+                link_output.desired_position_in_world,
+                rotation,
+                joint_positions_rad,
+                previous,
+                dt_s,
+            )
+            if isinstance(result, Failed):
+                # Never a stale command: zero, and the reason the pipeline stops on.
+                self.failure = result.reason
+                reasons.append(result.reason)
+                raw = np.zeros_like(joint_positions_rad)
+            else:
+                if result.scale < 1.0:
+                    reasons.append(LimitReason.SPEED_LIMITED)
+                raw = result.joint_velocities_rad_s
+            self._last_raw_rad_s = raw
+            return link_output, raw
         servo = resolved_rate(
             effector_pose_in_world,
             jacobian,

@@ -1,0 +1,372 @@
+"""QP servo: the resolved-rate twist tracked by joint velocities under joint limits and keep-out boxes.
+
+The alternative to :func:`daemon.control.resolved_rate.resolved_rate` (``control.solver: qp``). The
+variable is the joint velocity qdot [rad/s]; each tick solves
+
+    min  ||J qdot - v||^2 + lambda^2 ||qdot||^2 + w ||qdot - qdot_posture||^2
+    s.t. lo <= qdot <= hi                                 (speed caps, joint limits, acceleration)
+         n . (J_p qdot) >= -gamma d / dt                  (each arm point near a keep-out box)
+
+with ``v`` the resolved-rate twist ``k [x* - x; log(R* R^T)]`` (orientation held), first scaled as the
+damped pseudo-inverse would scale it under the speed caps (so that, with no constraint active, the QP
+gives the pseudo-inverse's answer), and ``qdot_posture = k (q_start - q)``, a small pull toward the
+model's start posture that uses the Gen3's redundancy. The bounds ``lo``/``hi``:
+
+- the joint speed caps;
+- joint position limits as a velocity damper that vanishes at the margin: ``(upper_band - q) / T``
+  with ``T`` the time the acceleration limit needs to stop a joint at its speed cap; never below zero
+  (a joint inside its margin may leave it, it is not pushed out: resolved_rate's freeze rule);
+- the acceleration limit around the previous command (``+- a_max dt``), which yields to the two above,
+  and to the boxes when the previous command already breaks a box row (then the output limiter's
+  acceleration stage shapes the change).
+
+A keep-out row, for each (arm point, box) pair whose point is within ``activation_distance_m`` of the
+box grown by the point's radius: the face the point is outside of with the largest separation ``d``
+[m], normal ``n``; the point may slide along the face and approach it by at most ``gamma`` of the gap
+per tick, never cross it (a discrete velocity damper). Boxes are fixed in W.
+
+ProxQP (dense, box constraints) solves it, warm-started from the previous tick, with an iteration cap
+on both its loops and a time cap checked after the solve (ProxQP has no clock of its own); the result
+is :class:`Solved` or :class:`Failed` with a reason word, never an exception.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from proxsuite import proxqp  # type: ignore[import-untyped]
+
+from common.arrays import FloatArray
+from common.reasons import LimitReason
+from common.rotations import Mat3, RigidPose, Vec3
+from daemon.config.models import DEFAULT_ARM_POINTS, Config
+from daemon.control.allowed_space import FACE_NAMES, Box
+from daemon.control.resolved_rate import ServoLimits, damped_least_squares, limit_scale, pose_error_twist
+from daemon.control.robot_model import RobotModel
+
+_INFINITY = 1e20  # ProxQP's "no bound"
+_ACTIVE_TOLERANCE = 1e-7  # a bound or row met within this is reported active [rad/s, m/s]
+_INFEASIBLE_RESIDUAL = 1e-6  # a capped solve still this far outside its constraints is infeasible
+_FEASIBLE_RESIDUAL = 1e-9  # ... and one this close to them, with a dual residual under
+_NEAR_OPTIMAL = 1e-6  # this, is used as solved
+
+
+@dataclass(frozen=True)
+class ArmPoint:
+    """A link frame's origin kept out of the boxes, with a sphere of ``radius_m`` [m] around it."""
+
+    frame: str
+    frame_id: int
+    radius_m: float
+
+
+@dataclass(frozen=True)
+class QpSettings:
+    """Attributes (units in the names): see ``control.qp`` in :mod:`daemon.config.models`."""
+
+    gain_per_s: float
+    damping: float
+    posture_weight: float
+    joint_acceleration_rad_s2: float
+    activation_distance_m: float
+    gamma: float
+    max_iterations: int
+    time_limit_s: float
+    nominal_dt_s: float
+
+
+class Solved(NamedTuple):
+    """Attributes:
+    joint_velocities_rad_s: the command [rad/s].
+    iterations: the solver's iterations.
+    active: the constraints met at the solution (``joint_speed:<j>``, ``joint_limit:<j>``,
+        ``acceleration:<j>`` with joints from 1, ``keep_out:<box>:<frame>:<face>``).
+    scale: the factor the twist was scaled by under the speed caps, in (0, 1].
+    """
+
+    joint_velocities_rad_s: FloatArray
+    iterations: int
+    active: tuple[str, ...]
+    scale: float
+
+
+class Failed(NamedTuple):
+    """Attributes: reason: ``qp_infeasible``, ``qp_max_iterations``, ``qp_time_limit`` or ``qp_failed``."""
+
+    reason: LimitReason
+
+
+def arm_points_of(config: Config, model: RobotModel) -> tuple[ArmPoint, ...]:
+    """The configured arm points (the model's own if ``control.qp.arm_points`` is null).
+
+    Raises:
+        ValueError: naming the key, the frame and the frames the model has, for a frame not in it.
+    """
+    points = config.control.qp.arm_points
+    key = "control.qp.arm_points"
+    if points is None:
+        points, key = DEFAULT_ARM_POINTS[model.name], f"the default {key} of {model.name}"
+    allowed = model.frame_names
+    found = []
+    for index, point in enumerate(points):
+        if point.frame not in allowed:
+            raise ValueError(
+                f"{key}[{index}].frame = {point.frame!r}: not a link frame of {model.name}; "
+                f"allowed: {', '.join(allowed)}"
+            )
+        found.append(ArmPoint(point.frame, model.frame_id(point.frame), point.radius_m))
+    return tuple(found)
+
+
+class QpServo:
+    """The QP servo of one arm, with the solver it keeps between ticks for warm starts.
+
+    Args:
+        model: the arm's kinematics (the arm points' positions and Jacobians in W).
+        limits: the servo's caps and joint limits (the same as the pseudo-inverse's).
+        keep_out: the boxes fixed in W the arm points stay out of.
+        arm_points: the points and their radii.
+        settings: gains, weights and the solver's caps.
+    """
+
+    def __init__(
+        self,
+        model: RobotModel,
+        limits: ServoLimits,
+        keep_out: tuple[Box, ...],
+        arm_points: tuple[ArmPoint, ...],
+        settings: QpSettings,
+    ) -> None:
+        self._model = model
+        self._limits = limits
+        self._settings = settings
+        self._arm_points = arm_points
+        self._frame_ids = tuple(point.frame_id for point in arm_points)
+        n = model.joint_count
+        self._n = n
+        # Per (point, box) pair: the box grown by the point's radius, as the six face offsets
+        # [-(min - r), max + r] so that separations are ``sign * p - offset`` in one expression.
+        self._pairs = [(p, b) for p in range(len(arm_points)) for b in range(len(keep_out))]
+        self._grown_low = np.array([keep_out[b].min_m - arm_points[p].radius_m for p, b in self._pairs])
+        self._grown_high = np.array([keep_out[b].max_m + arm_points[p].radius_m for p, b in self._pairs])
+        self._start_rad = model.start_joint_positions_rad
+        self._continuous = model.continuous_joints
+        # Time to stop a joint from its speed cap at the acceleration limit: the joint limit damper's
+        # horizon, so that approaching a margin never needs more than the acceleration limit.
+        self._limit_horizon_s = float(np.max(limits.joint_speed_rad_s)) / settings.joint_acceleration_rad_s2
+        self._damped_identity = (settings.damping**2 + settings.posture_weight) * np.eye(n)
+        self._solver = self._new_solver()
+        self._initialised = False
+
+    @classmethod
+    def from_config(
+        cls, config: Config, model: RobotModel, limits: ServoLimits, keep_out: tuple[Box, ...]
+    ) -> QpServo:
+        """The servo of ``config.control`` for ``model`` (raises ValueError for an unknown frame)."""
+        control, qp = config.control, config.control.qp
+        settings = QpSettings(
+            gain_per_s=control.gain_per_s,
+            damping=control.damping,
+            posture_weight=qp.posture_weight,
+            joint_acceleration_rad_s2=config.safety.joint_acceleration_limit_rad_s2,
+            activation_distance_m=qp.activation_distance_m,
+            gamma=qp.gamma,
+            max_iterations=qp.max_iterations,
+            time_limit_s=qp.time_limit_s,
+            nominal_dt_s=1.0 / config.loop.rate_hz,
+        )
+        return cls(model, limits, keep_out, arm_points_of(config, model), settings)
+
+    def _new_solver(self) -> proxqp.dense.QP:
+        solver = proxqp.dense.QP(self._n, 0, len(self._pairs), True)
+        s = solver.settings
+        # Tight: the damping leaves eigenvalues of lambda^2 in H, so a dual error e moves qdot by
+        # e / lambda^2; the duality gap check catches a multiplier left on a bound that is not met.
+        s.eps_abs, s.eps_rel = 1e-11, 0.0
+        s.check_duality_gap = True
+        s.eps_duality_gap_abs, s.eps_duality_gap_rel = 1e-11, 0.0
+        s.default_rho = 1e-8  # a small proximal term: the unconstrained answer to ~1e-10 in one step
+        s.max_iter = self._settings.max_iterations
+        s.max_iter_in = self._settings.max_iterations  # the inner loop too: an infeasible solve is bounded
+        s.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        return solver
+
+    def reset(self) -> None:
+        """Forget the warm start (at an arm: the previous solution belongs to another motion)."""
+        self._solver = self._new_solver()
+        self._initialised = False
+
+    def step(
+        self,
+        effector_pose_in_world: RigidPose,
+        jacobian: FloatArray,
+        desired_position_in_world: Vec3,
+        desired_rotation_in_world: Mat3,
+        joint_positions_rad: FloatArray,
+        previous_command_rad_s: FloatArray,
+        dt_s: float,
+    ) -> Solved | Failed:
+        """One servo step at the joints ``joint_positions_rad`` [rad], the effector's 6 x n Jacobian in W,
+        ``dt_s`` [s] after the previous command ``previous_command_rad_s`` [rad/s]."""
+        settings, limits = self._settings, self._limits
+        dt = dt_s if dt_s > 0.0 else settings.nominal_dt_s
+        twist = pose_error_twist(
+            effector_pose_in_world, desired_position_in_world, desired_rotation_in_world, settings.gain_per_s
+        )
+        # The twist the pseudo-inverse would end up asking for after its uniform scaling.
+        scale = limit_scale(damped_least_squares(jacobian, twist, settings.damping), jacobian, limits)
+        twist *= scale
+        posture_error = self._start_rad - joint_positions_rad
+        if self._continuous.any():
+            wrapped = np.mod(posture_error + np.pi, 2.0 * np.pi) - np.pi
+            posture_error = np.where(self._continuous, wrapped, posture_error)
+        hessian = jacobian.T @ jacobian + self._damped_identity
+        gradient = -(jacobian.T @ twist) - settings.posture_weight * settings.gain_per_s * posture_error
+
+        cap = limits.joint_speed_rad_s
+        horizon_s = self._limit_horizon_s
+        safe_low = np.maximum(
+            -cap, np.minimum((limits.lower_band_rad - joint_positions_rad) / horizon_s, 0.0)
+        )
+        safe_high = np.minimum(
+            cap, np.maximum((limits.upper_band_rad - joint_positions_rad) / horizon_s, 0.0)
+        )
+        step = settings.joint_acceleration_rad_s2 * dt
+        # The acceleration window clipped into the safe range: where they do not meet, the safe end
+        # nearest to the window (the joint slows as fast as it may; the limiter shapes the rest).
+        low = np.clip(previous_command_rad_s - step, safe_low, safe_high)
+        high = np.clip(previous_command_rad_s + step, safe_low, safe_high)
+
+        rows, row_low, names = self._box_rows(joint_positions_rad, dt)
+        if rows.shape[0]:
+            nearest = np.clip(previous_command_rad_s, low, high)
+            if np.any(rows @ nearest < row_low - _ACTIVE_TOLERANCE):
+                # The previous command already breaks a box row: the window may leave no feasible
+                # command, the safe range always does (0 is in it, and in every row of a point outside).
+                low, high = safe_low, safe_high
+        finite = np.isfinite(hessian).all() and np.isfinite(gradient).all() and np.isfinite(row_low).all()
+        if not (finite and np.isfinite(low).all() and np.isfinite(high).all()):
+            return Failed(LimitReason.QP_FAILED)
+        return self._solve(
+            hessian, gradient, rows, row_low, low, high, names, scale, safe_low, safe_high, cap
+        )
+
+    def _box_rows(
+        self, joint_positions_rad: FloatArray, dt_s: float
+    ) -> tuple[FloatArray, FloatArray, list[str]]:
+        """The keep-out rows ``n . J_p`` and their lower bounds ``-gamma d / dt`` (free rows where far)."""
+        pair_count = len(self._pairs)
+        rows = np.zeros((pair_count, self._n))
+        row_low = np.full(pair_count, -_INFINITY)
+        names = [""] * pair_count
+        if not pair_count:
+            return rows, row_low, names
+        points = self._model.frame_points_and_jacobians(joint_positions_rad, self._frame_ids)
+        positions = np.array([points[p][0] for p, _ in self._pairs])
+        # Separations outside each face, in FACE_NAMES order: x_min, x_max, y_min, ...
+        separations = np.empty((pair_count, 6))
+        separations[:, 0::2] = self._grown_low - positions
+        separations[:, 1::2] = positions - self._grown_high
+        faces = separations.argmax(axis=1)
+        gaps = separations[np.arange(pair_count), faces]
+        settings = self._settings
+        for k in np.flatnonzero(gaps <= settings.activation_distance_m).tolist():
+            point, box = self._pairs[k]
+            face = int(faces[k])
+            sign = 1.0 if face % 2 else -1.0  # a max face's outward normal is +axis, a min face's -axis
+            rows[k] = sign * points[point][1][face // 2]
+            row_low[k] = -settings.gamma * float(gaps[k]) / dt_s
+            names[k] = f"keep_out:{box}:{self._arm_points[point].frame}:{FACE_NAMES[face]}"
+        return rows, row_low, names
+
+    def _solve(
+        self,
+        hessian: FloatArray,
+        gradient: FloatArray,
+        rows: FloatArray,
+        row_low: FloatArray,
+        low: FloatArray,
+        high: FloatArray,
+        names: list[str],
+        scale: float,
+        safe_low: FloatArray,
+        safe_high: FloatArray,
+        cap: FloatArray,
+    ) -> Solved | Failed:
+        solver = self._solver
+        row_high = np.full(row_low.shape, _INFINITY)
+        has_rows = rows.shape[0] > 0
+        started = time.perf_counter()
+        if self._initialised:
+            if has_rows:
+                solver.update(H=hessian, g=gradient, C=rows, l=row_low, u=row_high, l_box=low, u_box=high)
+            else:
+                solver.update(H=hessian, g=gradient, l_box=low, u_box=high)
+        else:
+            matrices = (rows, row_low, row_high) if has_rows else (None, None, None)
+            solver.init(hessian, gradient, None, None, *matrices, low, high)
+            self._initialised = True
+        solver.solve()
+        elapsed_s = time.perf_counter() - started
+        result = solver.results
+        status = result.info.status
+        velocities = np.array(result.x, dtype=np.float64)
+        if elapsed_s > self._settings.time_limit_s:
+            return Failed(LimitReason.QP_TIME_LIMIT)
+        capped = status == proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED
+        if capped and result.info.pri_res <= _FEASIBLE_RESIDUAL and result.info.dua_res <= _NEAR_OPTIMAL:
+            # The tolerances above are tight for exactness, not for safety: a capped iterate inside its
+            # constraints and near the optimum (a face corner can slow the last digits) is used.
+            status = proxqp.QPSolverOutput.PROXQP_SOLVED
+        if status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+            # A failed solve leaves a bad warm start: the next tick starts cold.
+            self.reset()
+            if status == proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED:
+                # ProxQP rarely certifies infeasibility within a small cap: an iterate still outside
+                # its constraints is reported as the likelier cause.
+                outside = float(result.info.pri_res) > _INFEASIBLE_RESIDUAL
+                return Failed(LimitReason.QP_INFEASIBLE if outside else LimitReason.QP_MAX_ITERATIONS)
+            if status in (
+                proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
+                proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE,
+            ):
+                return Failed(LimitReason.QP_INFEASIBLE)
+            return Failed(LimitReason.QP_FAILED)
+        if not np.isfinite(velocities).all():
+            self.reset()
+            return Failed(LimitReason.QP_FAILED)
+        active = _active(velocities, low, high, safe_low, safe_high, cap, rows, row_low, names)
+        return Solved(velocities, int(result.info.iter), active, scale)
+
+
+def _active(
+    velocities: FloatArray,
+    low: FloatArray,
+    high: FloatArray,
+    safe_low: FloatArray,
+    safe_high: FloatArray,
+    cap: FloatArray,
+    rows: FloatArray,
+    row_low: FloatArray,
+    names: list[str],
+) -> tuple[str, ...]:
+    """The constraints met at ``velocities``, named after what set each bound."""
+    active: list[str] = []
+    at_low = velocities <= low + _ACTIVE_TOLERANCE
+    at_high = velocities >= high - _ACTIVE_TOLERANCE
+    for j in np.flatnonzero(at_low | at_high).tolist():
+        bound, safe = (low[j], safe_low[j]) if at_low[j] else (high[j], safe_high[j])
+        if bound != safe:
+            kind = "acceleration"
+        elif abs(safe) >= cap[j]:
+            kind = "joint_speed"
+        else:
+            kind = "joint_limit"
+        active.append(f"{kind}:{j + 1}")
+    if rows.shape[0]:
+        slack = rows @ velocities - row_low
+        active.extend(names[k] for k in np.flatnonzero(slack <= _ACTIVE_TOLERANCE).tolist())
+    return tuple(active)
