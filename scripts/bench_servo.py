@@ -1,0 +1,113 @@
+#!/usr/bin/env python3
+"""Servo tick cost: the damped pseudo-inverse beside the QP servo, in the same run.
+
+One tick of each is what the control stage computes for the servo: the effector's pose and Jacobian
+from the joints, then the servo (for the QP: the arm points' positions and Jacobians, the problem and
+the solve). The Gen3 follows targets 15 cm around its start, two keep-out boxes in the way (one the
+effector must slide along, one beside the elbow) and three arm points (effector, wrist, elbow); the
+arm integrates the QP's command (the fake arm's rule), and both servos are timed on the same joint
+states, interleaved, so that the machine's noise falls on both alike.
+
+    python scripts/bench_servo.py --json
+    python scripts/bench_servo.py --ticks 4000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from daemon.config.models import Config
+from daemon.control.qp_servo import QpServo, Solved
+from daemon.control.resolved_rate import resolved_rate
+from daemon.control.robot_model import RobotModel
+from daemon.limit.output_limiter import OutputLimits
+
+TICK_S = 0.005
+TARGET_EVERY = 400  # ticks (2 s) per target
+
+
+def _config(model: RobotModel) -> Config:
+    x, y, z = model.effector_pose(model.start_joint_positions_rad).position.tolist()
+    boxes = [
+        {"min_m": [x + 0.10, y - 0.10, z - 0.10], "max_m": [x + 0.14, y + 0.10, z + 0.10]},
+        {"min_m": [x - 0.45, y + 0.12, z + 0.10], "max_m": [x - 0.25, y + 0.30, z + 0.40]},
+    ]
+    return Config.model_validate({"control": {"solver": "qp"}, "safety": {"keep_out_boxes_in_world": boxes}})
+
+
+def run(ticks: int) -> dict[str, float]:
+    model = RobotModel("gen3")
+    config = _config(model)
+    limits = OutputLimits.from_config(config, model)
+    servo = QpServo.from_config(config, model, limits.servo_limits, limits.allowed_space.keep_out)
+    control = config.control
+    q = model.start_joint_positions_rad
+    start = model.effector_pose(q)
+    rng = np.random.default_rng(7)
+    directions = rng.normal(size=(ticks // TARGET_EVERY + 1, 3))
+    targets = start.position + 0.15 * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    command = np.zeros(model.joint_count)
+    dls_s: list[float] = []
+    qp_s: list[float] = []
+    iterations: list[int] = []
+    failures: dict[str, int] = {}
+    for k in range(ticks):
+        target = targets[k // TARGET_EVERY]
+        started = time.perf_counter()
+        pose, jacobian = model.effector_pose_and_jacobian(q)
+        resolved_rate(
+            pose,
+            jacobian,
+            target,
+            start.rotation,
+            control.gain_per_s,
+            control.damping,
+            limits.servo_limits,
+            q,
+        )
+        dls_s.append(time.perf_counter() - started)
+        started = time.perf_counter()
+        pose, jacobian = model.effector_pose_and_jacobian(q)
+        result = servo.step(pose, jacobian, target, start.rotation, q, command, TICK_S)
+        qp_s.append(time.perf_counter() - started)
+        if isinstance(result, Solved):
+            command = result.joint_velocities_rad_s
+            iterations.append(result.iterations)
+        else:
+            failures[result.reason] = failures.get(result.reason, 0) + 1
+            command = np.zeros(model.joint_count)
+        q = q + command * TICK_S
+    dls_us, qp_us = np.array(dls_s) * 1e6, np.array(qp_s) * 1e6
+    figures = {
+        "ticks": float(ticks),
+        "dls_tick_us_p50": float(np.percentile(dls_us, 50)),
+        "dls_tick_us_p99": float(np.percentile(dls_us, 99)),
+        "qp_tick_us_p50": float(np.percentile(qp_us, 50)),
+        "qp_tick_us_p99": float(np.percentile(qp_us, 99)),
+        "qp_iterations_p99": float(np.percentile(iterations, 99)) if iterations else 0.0,
+    }
+    figures.update({f"qp_failures_{reason}": float(count) for reason, count in sorted(failures.items())})
+    figures["p50_ratio"] = figures["qp_tick_us_p50"] / figures["dls_tick_us_p50"]
+    figures["p99_ratio"] = figures["qp_tick_us_p99"] / figures["dls_tick_us_p99"]
+    return {key: round(value, 2) for key, value in figures.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ticks", type=int, default=4000, help="ticks of each servo (default 4000: 20 s)")
+    parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    args = parser.parse_args()
+    figures = run(args.ticks)
+    if args.json:
+        print(json.dumps(figures))
+    else:
+        for key, value in figures.items():
+            print(f"{key:>20}: {value}")
+
+
+if __name__ == "__main__":
+    main()
