@@ -15,6 +15,14 @@ control:
   cartesian_speed_limit_m_s: 0.15
   angular_speed_limit_rad_s: 0.5
   joint_limit_margin_rad: 0.1   # motion toward a joint limit stops this far from it [rad]
+  solver: dls             # dls: damped pseudo-inverse | qp: constrained QP (joint limits, keep-out boxes)
+  qp:                     # the QP servo (solver: qp)
+    posture_weight: 0.001         # pull toward the model's start posture (the Gen3's redundancy)
+    arm_points: null              # null: the model's effector, wrist and elbow, each with a radius
+    activation_distance_m: 0.1    # a point this close to a (radius-grown) keep-out box is constrained [m]
+    gamma: 0.02                   # share of the distance to a box face a point may close per tick
+    max_iterations: 100           # solver iteration cap per tick
+    time_limit_s: 0.02            # a solve that takes longer is a failure and a controlled stop [s]
 
 robot:
   model: gen3             # gen3 (Kinova Gen3 7-DOF) | jaco2 (Kinova Jaco 2 6-DOF)

@@ -90,8 +90,10 @@ class QpConfig(StrictModel):
         0.02, gt=0.0, le=1.0, description="share of the distance to a box face a point may close per tick"
     )
     max_iterations: int = Field(100, ge=1, le=10000, description="solver iteration cap per tick")
+    # The iteration caps bound a solve's time; this catches what they do not (a stalled machine).
+    # Four 200 Hz periods: a valid solve that merely ran long on a loaded PC does not stop the arm.
     time_limit_s: float = Field(
-        0.002, gt=0.0, le=0.05, description="a solve that takes longer is a failure and a stop [s]"
+        0.02, gt=0.0, le=0.05, description="a solve that takes longer is a failure and a stop [s]"
     )
 
 
