@@ -9,7 +9,7 @@ command queue as Zenoh and the command line.
 from __future__ import annotations
 
 import pytest
-from kit.failure_helpers import LoopRun, loopback_config
+from kit.failure_helpers import loopback_config
 from test_failure_modes_inputs import SpaceMouseRig
 
 pytestmark = pytest.mark.slow  # simulated loop runs
@@ -23,15 +23,14 @@ def _press(rig: SpaceMouseRig, left: bool = False, right: bool = False) -> None:
 
 def test_left_arms_right_stops_and_a_held_button_acts_once() -> None:
     config = loopback_config("body", task={"enabled": False}, safety={"buttons": {"arm": 0, "stop": 1}})
-    with LoopRun.start(config) as run:
-        mouse = SpaceMouseRig(run)
+    mouse = SpaceMouseRig()
+    with mouse.start(config) as run:
         run.at(0.2, lambda: _press(mouse, left=True))  # arm, and keep it held
         run.at(0.6, lambda: _press(mouse))  # released
         run.at(1.0, lambda: _press(mouse, right=True))  # stop
         run.at(1.1, lambda: _press(mouse))
         run.at(1.5, lambda: _press(mouse, right=True))  # stop again while disarmed: nothing to stop
         run.run(2.0)
-        mouse.close()
 
     assert all(s.status == "disarmed" for s in run.between(0.0, 0.2)), "nothing before the press"
     armed = run.first(lambda s: s.status == "armed")
@@ -46,11 +45,10 @@ def test_left_arms_right_stops_and_a_held_button_acts_once() -> None:
 
 
 def test_buttons_do_nothing_unless_configured() -> None:
-    with LoopRun.start(loopback_config("body", task={"enabled": False})) as run:
-        mouse = SpaceMouseRig(run)
+    mouse = SpaceMouseRig()
+    with mouse.start(loopback_config("body", task={"enabled": False})) as run:
         run.at(0.2, lambda: _press(mouse, left=True, right=True))
         run.run(0.8)
-        mouse.close()
     assert all(s.status == "disarmed" for s in run.states)
 
 
