@@ -44,6 +44,9 @@ def _walk(path: tuple[str | int, ...]) -> tuple[tuple[str | int, ...], type[Base
             if tagged:
                 model = tagged[0]
                 continue
+        if isinstance(part, int) and model is not None:
+            clean.append(part)  # an item of a list of models (keep_out_boxes_in_world.0): still that model
+            continue
         if model is None or not isinstance(part, str) or part not in model.model_fields:
             clean.append(part)
             model = None
