@@ -14,7 +14,8 @@ from daemon.config.loader import ConfigError, parse_config
     [
         (
             {"safety": {"keep_out_boxes_in_world": [{"min_m": [0, 0, 0], "max_m": [1, 1, 1], "colour": 1}]}},
-            "c.yaml: safety.keep_out_boxes_in_world.0.colour: unknown key (value 1); allowed here: max_m, min_m",
+            "c.yaml: safety.keep_out_boxes_in_world.0.colour: unknown key (value 1); "
+            "allowed here: max_m, min_m",
         ),
         (
             {"control": {"qp": {"arm_points": [{"frame": "forearm_link", "radius": 0.1}]}}},
