@@ -89,6 +89,8 @@ def run(ticks: int) -> dict[str, float]:
         "qp_tick_us_p50": float(np.percentile(qp_us, 50)),
         "qp_tick_us_p99": float(np.percentile(qp_us, 99)),
         "qp_iterations_p99": float(np.percentile(iterations, 99)) if iterations else 0.0,
+        # Ticks where no constraint bound and the free minimiser was the answer (no solver call).
+        "qp_unconstrained_share": float(np.mean(np.array(iterations) == 0)) if iterations else 0.0,
     }
     figures.update({f"qp_failures_{reason}": float(count) for reason, count in sorted(failures.items())})
     figures["p50_ratio"] = figures["qp_tick_us_p50"] / figures["dls_tick_us_p50"]

@@ -40,6 +40,7 @@ import numpy as np
 from proxsuite import proxqp  # type: ignore[import-untyped]
 
 from common.arrays import FloatArray
+from common.linalg import solve_vector
 from common.reasons import LimitReason
 from common.rotations import Mat3, RigidPose, Vec3
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
@@ -81,7 +82,7 @@ class QpSettings:
 class Solved(NamedTuple):
     """Attributes:
     joint_velocities_rad_s: the command [rad/s].
-    iterations: the solver's iterations.
+    iterations: the solver's iterations (0: the free minimiser met every constraint, no solve).
     active: the constraints met at the solution (``joint_speed:<j>``, ``joint_limit:<j>``,
         ``acceleration:<j>`` with joints from 1, ``keep_out:<box>:<frame>:<face>``).
     scale: the factor the twist was scaled by under the speed caps, in (0, 1].
@@ -250,6 +251,17 @@ class QpServo:
         finite = np.isfinite(hessian).all() and np.isfinite(gradient).all() and np.isfinite(row_low).all()
         if not (finite and np.isfinite(low).all() and np.isfinite(high).all()):
             return Failed(LimitReason.QP_FAILED)
+        # The usual tick: no constraint binds. The objective is strictly convex, so when its free
+        # minimiser H^-1 (-g) (one 7 x 7 solve) meets every bound and row it is the QP's solution
+        # itself, and the solver is not needed; otherwise the solver decides.
+        free = solve_vector(hessian, -gradient)
+        if (
+            np.isfinite(free).all()
+            and bool(np.all(free >= low))
+            and bool(np.all(free <= high))
+            and (not rows.shape[0] or bool(np.all(rows @ free >= row_low)))
+        ):
+            return Solved(free, 0, (), scale)
         return self._solve(
             hessian, gradient, rows, row_low, low, high, names, scale, safe_low, safe_high, cap
         )
