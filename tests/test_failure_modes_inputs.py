@@ -69,6 +69,7 @@ from kit.failure_helpers import (
     MotiveRig,
     ScriptedBody,
     ScriptedJoystick,
+    edit_once,
     loopback_config,
     setter,
     speed,
@@ -342,18 +343,6 @@ def test_fm02_motive_paused_stops_showing_age_and_last_frame(motive: FakeMotiveS
 # == 3. NaN / inf =====================================================================================
 
 
-def _once(edit: Callable[[PoseSample], PoseSample]) -> Callable[[PoseSample, float], PoseSample]:
-    done: list[bool] = []
-
-    def apply(sample: PoseSample, now_s: float) -> PoseSample:
-        if done:
-            return sample
-        done.append(True)
-        return edit(sample)
-
-    return apply
-
-
 NON_FINITE_BODY: dict[str, Callable[[PoseSample], PoseSample]] = {
     "nan_position": lambda s: replace(s, position_in_world=np.array([math.nan, 0.0, 1.0])),
     "signalling_nan_position": lambda s: replace(s, position_in_world=np.array([0.5, SIGNALLING_NAN, 1.0])),
@@ -370,7 +359,7 @@ def test_fm03_non_finite_body_samples_are_dropped_counted_and_never_reach_the_ro
         run.arm_at(0.3)
         times = [1.1 + 0.05 * i for i in range(len(NON_FINITE_BODY))]
         for t_s, edit in zip(times, NON_FINITE_BODY.values(), strict=True):
-            run.at(t_s, setter(body, "edit", _once(edit)))
+            run.at(t_s, setter(body, "edit", edit_once(edit)))
         run.run(1.6)
 
         assert_moving(run, 1.05, 0.1)
@@ -564,7 +553,7 @@ def test_fm04_bad_quaternions_are_rejected_and_near_unit_ones_normalised() -> No
         plan = list(rejected.values()) + list(accepted.values())
         times = [1.1 + 0.05 * i for i in range(len(plan))]
         for t_s, edit in zip(times, plan, strict=True):
-            run.at(t_s, setter(body, "edit", _once(edit)))
+            run.at(t_s, setter(body, "edit", edit_once(edit)))
         run.arm_at(0.3)
         run.run(1.5)
 
@@ -631,7 +620,7 @@ def test_fm05_single_frame_jump_is_rejected_and_the_last_good_sample_held() -> N
         ]
         times = [1.1 + 0.05 * i for i in range(len(jumps))]
         for t_s, edit in zip(times, jumps, strict=True):
-            run.at(t_s, setter(body, "edit", _once(edit)))
+            run.at(t_s, setter(body, "edit", edit_once(edit)))
         run.arm_at(0.3)
         run.run(1.5)
 

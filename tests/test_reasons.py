@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from kit.failure_helpers import LoopRun, ScriptedBody, ScriptedJoystick, loopback_config, setter
+from kit.failure_helpers import LoopRun, ScriptedBody, ScriptedJoystick, edit_once, loopback_config, setter
 
 from adapters.base import PoseSample
 from common.reasons import (
@@ -236,19 +236,6 @@ def _display_failing_once(run: LoopRun, at_s: float) -> None:
     run.pipeline.displays.append(display)
 
 
-def _once(edit: Callable[[PoseSample], PoseSample]) -> Callable[[PoseSample, float], PoseSample]:
-    """An edit for :class:`ScriptedBody` that changes the next sample only."""
-    done: list[bool] = []
-
-    def apply(sample: PoseSample, now_s: float) -> PoseSample:
-        if done:
-            return sample
-        done.append(True)
-        return edit(sample)
-
-    return apply
-
-
 BAD_SAMPLES: dict[float, Callable[[PoseSample], PoseSample]] = {
     0.6: lambda s: replace(s, position_in_world=np.array([math.nan, 0.0, 1.0])),  # non_finite
     0.65: lambda s: replace(s, quat_xyzw=np.zeros(4)),  # quat_norm
@@ -262,7 +249,7 @@ def _body_mode_run_through_its_failures() -> list[StateMessage]:
         body, joystick, pipeline = run.body, run.joystick, run.pipeline
         run.arm_at(0.3)
         for t_s, edit in BAD_SAMPLES.items():
-            run.at(t_s, setter(body, "edit", _once(edit)))
+            run.at(t_s, setter(body, "edit", edit_once(edit)))
         run.at(0.8, setter(joystick, "health_reason", Health.UNPLUGGED))
         run.at(0.9, setter(joystick, "health_reason", None))
         run.at(1.0, setter(body, "frozen", True))  # stale, stopped, lost

@@ -295,6 +295,19 @@ def setter(target: object, name: str, value: object) -> Callable[[], None]:
     return action
 
 
+def edit_once(edit: Callable[[PoseSample], PoseSample]) -> Callable[[PoseSample, float], PoseSample]:
+    """An edit for a scripted body (its ``edit`` hook) that changes the next sample only."""
+    done: list[bool] = []
+
+    def apply(sample: PoseSample, now_s: float) -> PoseSample:
+        if done:
+            return sample
+        done.append(True)
+        return edit(sample)
+
+    return apply
+
+
 def speed(state: StateMessage) -> float:
     """Largest joint speed command of a tick [rad/s]."""
     return float(np.max(np.abs(state.joint_velocity_command)))
