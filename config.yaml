@@ -21,6 +21,7 @@ control:
     arm_points: null              # null: the model's effector, wrist and elbow, each with a radius
     activation_distance_m: 0.1    # a point this close to a (radius-grown) keep-out box is constrained [m]
     gamma: 0.02                   # share of the distance to a box face a point may close per tick
+    body_boxes: []                # keep-out boxes in the body frame E_H, moving with it: [{min_m, max_m}] [m]
     max_iterations: 100           # solver iteration cap per tick
     time_limit_s: 0.02            # a solve that takes longer is a failure and a controlled stop [s]
 

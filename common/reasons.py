@@ -108,6 +108,7 @@ class LimitReason(StrEnum):
     QP_MAX_ITERATIONS = "qp_max_iterations"  # the QP solve reached its iteration cap: a controlled stop
     QP_TIME_LIMIT = "qp_time_limit"  # the QP solve took longer than control.qp.time_limit_s: a stop
     QP_FAILED = "qp_failed"  # any other failed QP solve (non-finite inputs or result): a controlled stop
+    BODY_BOX_UNPLACED = "body_box_unplaced"  # body boxes configured, no body pose seen since the arm: a stop
 
 
 class StopProgress(StrEnum):

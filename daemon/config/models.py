@@ -28,7 +28,7 @@ from common.config_base import StrictModel, TransformConfig
 # Adapter config models import only pydantic: choosing an adapter by name imports no vendor library.
 from common.vocabulary import ControlMode
 from daemon.config.record import RecordConfig
-from daemon.config.safety import AgeLimits, SafetyConfig
+from daemon.config.safety import AgeLimits, SafetyConfig, Vector3
 from daemon.config.session import BUTTON_LIMIT, SessionConfig
 from daemon.config.zenoh_security import ZenohSecurityConfig, check_exposure
 
@@ -72,6 +72,27 @@ DEFAULT_ARM_POINTS: dict[str, tuple[ArmPointConfig, ...]] = {
 }
 
 
+class BodyBoxConfig(StrictModel):
+    """An axis-aligned keep-out box in the tracked body's frame E_H [m]: it moves with the person."""
+
+    min_m: Vector3 = Field(description="lowest corner in E_H [m]")
+    max_m: Vector3 = Field(description="highest corner in E_H [m]")
+
+    @model_validator(mode="after")
+    def _has_volume(self) -> BodyBoxConfig:
+        flat = [
+            f"{axis}: min_m {low} >= max_m {high}"
+            for axis, low, high in zip("xyz", self.min_m, self.max_m, strict=True)
+            if not low < high
+        ]
+        if flat:
+            raise ValueError(
+                f"a body box needs min_m below max_m on every axis of E_H ({'; '.join(flat)}): "
+                "an empty box is refused"
+            )
+        return self
+
+
 class QpConfig(StrictModel):
     """The QP servo (``control.solver: qp``): its posture task, the arm points kept out of the
     keep-out boxes, and the solver's caps."""
@@ -88,6 +109,10 @@ class QpConfig(StrictModel):
     )
     gamma: float = Field(
         0.02, gt=0.0, le=1.0, description="share of the distance to a box face a point may close per tick"
+    )
+    body_boxes: tuple[BodyBoxConfig, ...] = Field(
+        (),
+        description="keep-out boxes attached to the tracked body (in E_H, moving with it) for the arm points",
     )
     max_iterations: int = Field(100, ge=1, le=10000, description="solver iteration cap per tick")
     # The iteration caps bound a solve's time; this catches what they do not (a stalled machine).

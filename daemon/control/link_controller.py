@@ -9,9 +9,10 @@ it decides when that is and limits whatever it asks for (``daemon.limit``).
 - :meth:`step` advances the link (Eqs. 3-6), clamps the desired point into the workspace box and out
   of the keep-out boxes (written back into the link, so the joystick does not wind up beyond the
   boundary), and servos the effector toward it: by the damped pseudo-inverse (``control.solver: dls``)
-  or by the QP servo (``qp``: joint limits and keep-out boxes for several arm points as constraints;
-  a failed solve is a zero command, its reason appended and kept in :attr:`LinkController.failure`
-  for the pipeline to stop on);
+  or by the QP servo (``qp``: joint limits and keep-out boxes, fixed in W or attached to the tracked
+  body at the frame's body pose, for several arm points as constraints; a failed solve, or body boxes
+  with no body pose seen since the arm, is a zero command, its reason appended and kept in
+  :attr:`LinkController.failure` for the pipeline to stop on);
 - :meth:`held_output` is what the display shows while not armed.
 """
 
@@ -133,6 +134,7 @@ class LinkController:
                 joint_positions_rad,
                 previous,
                 dt_s,
+                frame.body_pose_in_world,  # places the body boxes (control.qp.body_boxes)
             )
             if isinstance(result, Failed):
                 # Never a stale command: zero, and the reason the pipeline stops on.

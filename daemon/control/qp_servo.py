@@ -23,7 +23,11 @@ model's start posture that uses the Gen3's redundancy. The bounds ``lo``/``hi``:
 A keep-out row, for each (arm point, box) pair whose point is within ``activation_distance_m`` of the
 box grown by the point's radius: the face the point is outside of with the largest separation ``d``
 [m], normal ``n``; the point may slide along the face and approach it by at most ``gamma`` of the gap
-per tick, never cross it (a discrete velocity damper). Boxes are fixed in W.
+per tick, never cross it (a discrete velocity damper). Boxes are fixed in W
+(``safety.keep_out_boxes_in_world``) or attached to the tracked body (``control.qp.body_boxes``, in
+E_H, placed at each tick's body pose, their own motion added to the row: :mod:`keep_out_rows`). With
+body boxes and no body pose this tick, the last one seen since the arm places them; with none seen,
+the step is :class:`Failed` (``body_box_unplaced``): the arm does not move near a person it cannot place.
 
 ProxQP (dense, box constraints) solves it, warm-started from the previous tick, with an iteration cap
 on both its loops and a time cap checked after the solve (ProxQP has no clock of its own); the result
@@ -44,11 +48,12 @@ from common.linalg import solve_vector
 from common.reasons import LimitReason
 from common.rotations import Mat3, RigidPose, Vec3
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
-from daemon.control.allowed_space import FACE_NAMES, Box
+from daemon.control.allowed_space import Box
+from daemon.control.keep_out_rows import INFINITY, KeepOutRows
 from daemon.control.resolved_rate import ServoLimits, damped_least_squares, limit_scale, pose_error_twist
 from daemon.control.robot_model import RobotModel
 
-_INFINITY = 1e20  # ProxQP's "no bound"
+_INFINITY = INFINITY  # ProxQP's "no bound"
 _ACTIVE_TOLERANCE = 1e-7  # a bound or row met within this is reported active [rad/s, m/s]
 _INFEASIBLE_RESIDUAL = 1e-6  # a capped solve still this far outside its constraints is infeasible
 _FEASIBLE_RESIDUAL = 1e-9  # ... and one this close to them, with a dual residual under
@@ -84,7 +89,8 @@ class Solved(NamedTuple):
     joint_velocities_rad_s: the command [rad/s].
     iterations: the solver's iterations (0: the free minimiser met every constraint, no solve).
     active: the constraints met at the solution (``joint_speed:<j>``, ``joint_limit:<j>``,
-        ``acceleration:<j>`` with joints from 1, ``keep_out:<box>:<frame>:<face>``).
+        ``acceleration:<j>`` with joints from 1, ``keep_out:<box>:<frame>:<face>``,
+        ``body_box:<box>:<frame>:<face>`` with boxes from 0 in their config list).
     scale: the factor the twist was scaled by under the speed caps, in (0, 1].
     """
 
@@ -95,7 +101,8 @@ class Solved(NamedTuple):
 
 
 class Failed(NamedTuple):
-    """Attributes: reason: ``qp_infeasible``, ``qp_max_iterations``, ``qp_time_limit`` or ``qp_failed``."""
+    """Attributes: reason: ``qp_infeasible``, ``qp_max_iterations``, ``qp_time_limit``, ``qp_failed`` or
+    ``body_box_unplaced``."""
 
     reason: LimitReason
 
@@ -131,6 +138,7 @@ class QpServo:
         keep_out: the boxes fixed in W the arm points stay out of.
         arm_points: the points and their radii.
         settings: gains, weights and the solver's caps.
+        body_boxes: the boxes in the tracked body's frame E_H (moving with it) the arm points stay out of.
     """
 
     def __init__(
@@ -140,6 +148,7 @@ class QpServo:
         keep_out: tuple[Box, ...],
         arm_points: tuple[ArmPoint, ...],
         settings: QpSettings,
+        body_boxes: tuple[Box, ...] = (),
     ) -> None:
         self._model = model
         self._limits = limits
@@ -148,11 +157,18 @@ class QpServo:
         self._frame_ids = tuple(point.frame_id for point in arm_points)
         n = model.joint_count
         self._n = n
-        # Per (point, box) pair: the box grown by the point's radius, as the six face offsets
-        # [-(min - r), max + r] so that separations are ``sign * p - offset`` in one expression.
-        self._pairs = [(p, b) for p in range(len(arm_points)) for b in range(len(keep_out))]
-        self._grown_low = np.array([keep_out[b].min_m - arm_points[p].radius_m for p, b in self._pairs])
-        self._grown_high = np.array([keep_out[b].max_m + arm_points[p].radius_m for p, b in self._pairs])
+        self._keep_out = KeepOutRows(
+            tuple(point.frame for point in arm_points),
+            [point.radius_m for point in arm_points],
+            keep_out,
+            body_boxes,
+            settings.activation_distance_m,
+            settings.gamma,
+        )
+        # The body pose that places the body boxes (the last seen since the arm) and the one of the
+        # tick before (the boxes' own motion between the two is part of their rows).
+        self._body_pose_in_world: RigidPose | None = None
+        self._previous_body_pose_in_world: RigidPose | None = None
         self._start_rad = model.start_joint_positions_rad
         self._continuous = model.continuous_joints
         # Time to stop a joint from its speed cap at the acceleration limit: the joint limit damper's
@@ -179,10 +195,11 @@ class QpServo:
             time_limit_s=qp.time_limit_s,
             nominal_dt_s=1.0 / config.loop.rate_hz,
         )
-        return cls(model, limits, keep_out, arm_points_of(config, model), settings)
+        body_boxes = tuple(Box(np.array(box.min_m), np.array(box.max_m)) for box in qp.body_boxes)
+        return cls(model, limits, keep_out, arm_points_of(config, model), settings, body_boxes)
 
     def _new_solver(self) -> proxqp.dense.QP:
-        solver = proxqp.dense.QP(self._n, 0, len(self._pairs), True)
+        solver = proxqp.dense.QP(self._n, 0, self._keep_out.count, True)
         s = solver.settings
         # Tight: the damping leaves eigenvalues of lambda^2 in H, so a dual error e moves qdot by
         # e / lambda^2; the duality gap check catches a multiplier left on a bound that is not met.
@@ -196,7 +213,13 @@ class QpServo:
         return solver
 
     def reset(self) -> None:
-        """Forget the warm start (at an arm: the previous solution belongs to another motion)."""
+        """Forget the warm start and the body poses (at an arm: both belong to the motion before, and
+        the person may have moved since)."""
+        self._restart_solver()
+        self._body_pose_in_world = None
+        self._previous_body_pose_in_world = None
+
+    def _restart_solver(self) -> None:
         self._solver = self._new_solver()
         self._initialised = False
 
@@ -209,11 +232,20 @@ class QpServo:
         joint_positions_rad: FloatArray,
         previous_command_rad_s: FloatArray,
         dt_s: float,
+        body_pose_in_world: RigidPose | None = None,
     ) -> Solved | Failed:
         """One servo step at the joints ``joint_positions_rad`` [rad], the effector's 6 x n Jacobian in W,
-        ``dt_s`` [s] after the previous command ``previous_command_rad_s`` [rad/s]."""
+        ``dt_s`` [s] after the previous command ``previous_command_rad_s`` [rad/s], the tracked body
+        at ``body_pose_in_world`` (T_{W -> E_H}; None: not seen this tick)."""
         settings, limits = self._settings, self._limits
         dt = dt_s if dt_s > 0.0 else settings.nominal_dt_s
+        previous_body = self._previous_body_pose_in_world
+        if self._keep_out.has_body_boxes:
+            if body_pose_in_world is not None:
+                self._body_pose_in_world = body_pose_in_world
+            if self._body_pose_in_world is None:
+                return Failed(LimitReason.BODY_BOX_UNPLACED)
+            self._previous_body_pose_in_world = self._body_pose_in_world
         twist = pose_error_twist(
             effector_pose_in_world, desired_position_in_world, desired_rotation_in_world, settings.gain_per_s
         )
@@ -241,7 +273,7 @@ class QpServo:
         low = np.clip(previous_command_rad_s - step, safe_low, safe_high)
         high = np.clip(previous_command_rad_s + step, safe_low, safe_high)
 
-        rows, row_low, names = self._box_rows(joint_positions_rad, dt)
+        rows, row_low, names = self._box_rows(joint_positions_rad, dt, previous_body, max(dt_s, 0.0))
         if rows.shape[0]:
             nearest = np.clip(previous_command_rad_s, low, high)
             if np.any(rows @ nearest < row_low - _ACTIVE_TOLERANCE):
@@ -267,32 +299,24 @@ class QpServo:
         )
 
     def _box_rows(
-        self, joint_positions_rad: FloatArray, dt_s: float
+        self,
+        joint_positions_rad: FloatArray,
+        dt_s: float,
+        previous_body_pose_in_world: RigidPose | None,
+        velocity_dt_s: float,
     ) -> tuple[FloatArray, FloatArray, list[str]]:
-        """The keep-out rows ``n . J_p`` and their lower bounds ``-gamma d / dt`` (free rows where far)."""
-        pair_count = len(self._pairs)
-        rows = np.zeros((pair_count, self._n))
-        row_low = np.full(pair_count, -_INFINITY)
-        names = [""] * pair_count
-        if not pair_count:
-            return rows, row_low, names
+        """The keep-out rows ``n . J_p`` and their lower bounds (free rows where far)."""
+        if not self._keep_out.count:
+            return np.zeros((0, self._n)), np.zeros(0), []
         points = self._model.frame_points_and_jacobians(joint_positions_rad, self._frame_ids)
-        positions = np.array([points[p][0] for p, _ in self._pairs])
-        # Separations outside each face, in FACE_NAMES order: x_min, x_max, y_min, ...
-        separations = np.empty((pair_count, 6))
-        separations[:, 0::2] = self._grown_low - positions
-        separations[:, 1::2] = positions - self._grown_high
-        faces = separations.argmax(axis=1)
-        gaps = separations[np.arange(pair_count), faces]
-        settings = self._settings
-        for k in np.flatnonzero(gaps <= settings.activation_distance_m).tolist():
-            point, box = self._pairs[k]
-            face = int(faces[k])
-            sign = 1.0 if face % 2 else -1.0  # a max face's outward normal is +axis, a min face's -axis
-            rows[k] = sign * points[point][1][face // 2]
-            row_low[k] = -settings.gamma * float(gaps[k]) / dt_s
-            names[k] = f"keep_out:{box}:{self._arm_points[point].frame}:{FACE_NAMES[face]}"
-        return rows, row_low, names
+        return self._keep_out.rows(
+            points,
+            self._n,
+            dt_s,
+            self._body_pose_in_world,
+            previous_body_pose_in_world,
+            velocity_dt_s,
+        )
 
     def _solve(
         self,
@@ -335,7 +359,7 @@ class QpServo:
             status = proxqp.QPSolverOutput.PROXQP_SOLVED
         if status != proxqp.QPSolverOutput.PROXQP_SOLVED:
             # A failed solve leaves a bad warm start: the next tick starts cold.
-            self.reset()
+            self._restart_solver()
             if status == proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED:
                 # ProxQP rarely certifies infeasibility within a small cap: an iterate still outside
                 # its constraints is reported as the likelier cause.
@@ -348,7 +372,7 @@ class QpServo:
                 return Failed(LimitReason.QP_INFEASIBLE)
             return Failed(LimitReason.QP_FAILED)
         if not np.isfinite(velocities).all():
-            self.reset()
+            self._restart_solver()
             return Failed(LimitReason.QP_FAILED)
         active = _active(velocities, low, high, safe_low, safe_high, cap, rows, row_low, names)
         return Solved(velocities, int(result.info.iter), active, scale)
