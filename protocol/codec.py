@@ -11,7 +11,7 @@ One leniency, for Unity's ``JsonUtility`` (which cannot write null and writes ev
 if it were null (:data:`EmptyIsNone`). A required string never gets it: ``""`` is not a frame name.
 
 A refused payload raises the codec's error, a :class:`CodecError` whose ``reason`` is one short
-machine word (:class:`DropKind`, with the field when there is one: ``wrong_type:quat_xyzw``,
+machine word (:class:`DropReason`, with the field when there is one: ``wrong_type:quat_xyzw``,
 ``unknown_field:foo``, ``invalid_json``, ``oversized``). Adapters count it, log it and report it
 as their ``last_drop_reason``.
 
@@ -48,43 +48,42 @@ T = TypeVar("T")
 # -- why a payload was dropped ----------------------------------------------------------------------
 
 
-DropKind = DropReason
-"""The first word of a drop reason (:class:`common.reasons.DropReason`, the daemon's one vocabulary of
-them); a field follows after ``:`` when the error has one."""
+# The first word of a drop reason is a :class:`common.reasons.DropReason` (the daemon's one vocabulary
+# of them); a field follows after ``:`` when the error has one.
 
 
-_KIND_OF_ERROR: dict[str, DropKind] = {
-    "json_invalid": DropKind.INVALID_JSON,
-    "recursion_loop": DropKind.INVALID_JSON,
-    "missing": DropKind.MISSING_FIELD,
-    "extra_forbidden": DropKind.UNKNOWN_FIELD,
-    "finite_number": DropKind.NON_FINITE,
-    "too_short": DropKind.WRONG_LENGTH,
-    "too_long": DropKind.WRONG_LENGTH,
-    "string_too_short": DropKind.WRONG_LENGTH,
-    "string_too_long": DropKind.WRONG_LENGTH,
-    "greater_than": DropKind.OUT_OF_RANGE,
-    "greater_than_equal": DropKind.OUT_OF_RANGE,
-    "less_than": DropKind.OUT_OF_RANGE,
-    "less_than_equal": DropKind.OUT_OF_RANGE,
-    "int_from_float": DropKind.WRONG_TYPE,
-    "none_required": DropKind.WRONG_TYPE,
-    DropKind.OUT_OF_RANGE.value: DropKind.OUT_OF_RANGE,  # raised by check_pose_geometry & co.
-    DropKind.NOT_UNIT.value: DropKind.NOT_UNIT,
+_KIND_OF_ERROR: dict[str, DropReason] = {
+    "json_invalid": DropReason.INVALID_JSON,
+    "recursion_loop": DropReason.INVALID_JSON,
+    "missing": DropReason.MISSING_FIELD,
+    "extra_forbidden": DropReason.UNKNOWN_FIELD,
+    "finite_number": DropReason.NON_FINITE,
+    "too_short": DropReason.WRONG_LENGTH,
+    "too_long": DropReason.WRONG_LENGTH,
+    "string_too_short": DropReason.WRONG_LENGTH,
+    "string_too_long": DropReason.WRONG_LENGTH,
+    "greater_than": DropReason.OUT_OF_RANGE,
+    "greater_than_equal": DropReason.OUT_OF_RANGE,
+    "less_than": DropReason.OUT_OF_RANGE,
+    "less_than_equal": DropReason.OUT_OF_RANGE,
+    "int_from_float": DropReason.WRONG_TYPE,
+    "none_required": DropReason.WRONG_TYPE,
+    DropReason.OUT_OF_RANGE.value: DropReason.OUT_OF_RANGE,  # raised by check_pose_geometry & co.
+    DropReason.NOT_UNIT.value: DropReason.NOT_UNIT,
 }
 _LOCATION_MAX_CHARS = 48
 
 
-def _kind(error: ErrorDetails) -> DropKind:
+def _kind(error: ErrorDetails) -> DropReason:
     error_type = error["type"]
     if error_type == "missing" and error["loc"] and isinstance(error["loc"][-1], int):
-        return DropKind.WRONG_LENGTH  # an array item missing: the array is too short
+        return DropReason.WRONG_LENGTH  # an array item missing: the array is too short
     kind = _KIND_OF_ERROR.get(error_type)
     if kind is not None:
         return kind
     if error_type.endswith(("_type", "_parsing")):  # float_type, tuple_type, model_type, bool_parsing...
-        return DropKind.WRONG_TYPE
-    return DropKind.BAD_VALUE  # literal_error, string_pattern_mismatch, value_error, ...
+        return DropReason.WRONG_TYPE
+    return DropReason.BAD_VALUE  # literal_error, string_pattern_mismatch, value_error, ...
 
 
 def _location(error: ErrorDetails) -> str:
@@ -101,7 +100,7 @@ def drop_reason(errors: Sequence[ErrorDetails]) -> str:
     """The drop reason of a validation failure (its ``errors()``): the first error's kind and field,
     ``kind:field``."""
     if not errors:
-        return DropKind.BAD_VALUE.value
+        return DropReason.BAD_VALUE.value
     first = errors[0]
     location = _location(first)
     kind = _kind(first).value
@@ -127,7 +126,7 @@ class CodecError(BodylinkError, ValueError):
         reason: why, as a drop reason (``wrong_type:position``, ``invalid_json``, ``oversized``).
     """
 
-    reason: str = DropKind.BAD_VALUE.value
+    reason: str = DropReason.BAD_VALUE.value
 
 
 def _rejected(error: type[E], message: str, reason: str) -> E:
@@ -224,14 +223,14 @@ def check_pose_geometry(field: str, position: Sequence[float], quat_xyzw: Sequen
     ``QUAT_NORM_TOLERANCE`` from 1 (for use in a model validator)."""
     if any(abs(value) > POSITION_LIMIT_M for value in position):
         raise PydanticCustomError(
-            DropKind.OUT_OF_RANGE.value,
+            DropReason.OUT_OF_RANGE.value,
             "{field} {position} is beyond {limit_m} m",
             {"field": field, "position": list(position), "limit_m": POSITION_LIMIT_M},
         )
     norm = math.sqrt(sum(value * value for value in quat_xyzw))
     if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
         raise PydanticCustomError(
-            DropKind.NOT_UNIT.value,
+            DropReason.NOT_UNIT.value,
             "quat_xyzw norm {norm} is not within {tolerance} of 1",
             {"field": "quat_xyzw", "norm": round(norm, 4), "tolerance": QUAT_NORM_TOLERANCE},
         )
@@ -250,7 +249,7 @@ def decode_bounded(
     """
     size = len(payload.encode()) if isinstance(payload, str) else len(payload)
     if size > MAX_PAYLOAD_BYTES:
-        raise _rejected(error, f"payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}", DropKind.OVERSIZED)
+        raise _rejected(error, f"payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}", DropReason.OVERSIZED)
     try:
         data = payload if isinstance(payload, str) else bytes(payload)
         return model.model_validate_json(data)
@@ -260,4 +259,4 @@ def decode_bounded(
         message = f"invalid {what}: {_describe(errors)}"
         raise _rejected(error, message, reason) from invalid
     except (ValueError, TypeError, RecursionError) as undecodable:  # defensive: one error type
-        raise _rejected(error, f"undecodable {what}: {undecodable}", DropKind.INVALID_JSON) from undecodable
+        raise _rejected(error, f"undecodable {what}: {undecodable}", DropReason.INVALID_JSON) from undecodable

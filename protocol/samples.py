@@ -31,11 +31,11 @@ from typing import Annotated, Any, Literal, TypeVar
 from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
+from common.reasons import DropReason
 from protocol.codec import (
     EMPTY_IS_NONE,
     QUAT_NORM_TOLERANCE,
     CodecError,
-    DropKind,
     ExactInt,
     InboundMessage,
     check_pose_geometry,
@@ -110,7 +110,7 @@ class JoystickSampleMessage(InboundMessage):
     def _deflection_is_sane(self) -> JoystickSampleMessage:
         if any(abs(value) > DEFLECTION_LIMIT for value in self.deflection):
             raise PydanticCustomError(
-                DropKind.OUT_OF_RANGE.value,
+                DropReason.OUT_OF_RANGE.value,
                 "deflection {deflection} is beyond {limit}",
                 {"field": "deflection", "deflection": list(self.deflection), "limit": DEFLECTION_LIMIT},
             )

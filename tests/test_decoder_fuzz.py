@@ -12,7 +12,7 @@ encodings and non-UTF-8 bytes):
   ``StateCodecError``; recorded events pydantic's ``ValidationError``), and what they accept is
   within their limits;
 - receive callbacks never raise at all, drop and count what they reject (the Zenoh inputs name each
-  drop with a word of ``protocol.codec.DropKind``), and hand out only finite,
+  drop with a word of ``protocol.codec.DropReason``), and hand out only finite,
   unit-quaternion samples stamped with the daemon's receive time: the NatNet client's datagram
   handler, the HoloLens and bridge subscribers' Zenoh callbacks (``adapters.zenoh_input``, declared
   on a fake session), the command server's queryable callback (fake queries), and the SpaceMouse
@@ -67,6 +67,7 @@ from adapters.natnet.packets import (
     split_packet,
 )
 from adapters.registry import AdapterContext
+from common.reasons import DropReason
 from daemon.clock import SimulatedClock
 from daemon.commands.queue import CommandQueue, CommandReply
 from daemon.commands.zenoh_server import CommandServer
@@ -75,7 +76,7 @@ from daemon.record import Recorder, read_recording
 from daemon.record.reader import MAGIC
 from daemon.record.writer import EventMessage, decode_event, encode_event
 from daemon.runtime import Daemon
-from protocol.codec import MAX_PAYLOAD_BYTES, POSITION_LIMIT_M, QUAT_NORM_TOLERANCE, DropKind
+from protocol.codec import MAX_PAYLOAD_BYTES, POSITION_LIMIT_M, QUAT_NORM_TOLERANCE
 from protocol.commands import (
     CommandCodecError,
     decode_command_reply,
@@ -256,9 +257,9 @@ DROP_REASON = re.compile(r"^([a-z_]+)(:[A-Za-z0-9_.]{1,48})?$")
 
 
 def is_drop_reason(reason: object) -> bool:
-    """A short machine word: a :class:`DropKind`, and the field after ``:`` when there is one."""
+    """A short machine word: a :class:`DropReason`, and the field after ``:`` when there is one."""
     match = DROP_REASON.match(reason) if isinstance(reason, str) else None
-    return match is not None and match.group(1) in {kind.value for kind in DropKind}
+    return match is not None and match.group(1) in {kind.value for kind in DropReason}
 
 
 def finite(*values: Any) -> bool:
@@ -598,7 +599,7 @@ def test_hololens_callbacks_never_raise_and_count_every_drop(
         if after[1] > before[1]:
             assert is_drop_reason(source.last_drop_reason), source.last_drop_reason
             if how == "oversized":
-                assert source.last_drop_reason == DropKind.OVERSIZED
+                assert source.last_drop_reason == DropReason.OVERSIZED
         event("stored" if after[0] > before[0] else "not stored")
         if after[0] > before[0]:
             sample = source.latest(clock.now())
