@@ -3,8 +3,10 @@
 
 One tick of each is what the control stage computes for the servo: the effector's pose and Jacobian
 from the joints, then the servo (for the QP: the arm points' positions and Jacobians, the problem and
-the solve). The Gen3 follows targets 15 cm around its start, two keep-out boxes in the way (one the
-effector must slide along, one beside the elbow) and three arm points (effector, wrist, elbow); the
+the solve). The Gen3 follows targets 15 cm around its start, two keep-out boxes fixed in W in the way
+(one the effector must slide along, one beside the elbow), one box attached to the participant's body
+beside the effector (the body swaying 1 cm at 0.3 Hz, so the box moves) and three arm points
+(effector, wrist, elbow); the
 arm integrates the QP's command (the fake arm's rule), and both servos are timed on the same joint
 states, interleaved, so that the machine's noise falls on both alike.
 
@@ -20,6 +22,7 @@ import time
 
 import numpy as np
 
+from common.rotations import RigidPose
 from daemon.config.models import Config
 from daemon.control.qp_servo import QpServo, Solved
 from daemon.control.resolved_rate import resolved_rate
@@ -28,6 +31,15 @@ from daemon.limit.output_limiter import OutputLimits
 
 TICK_S = 0.005
 TARGET_EVERY = 400  # ticks (2 s) per target
+# The participant in front of the arm, facing it (its x axis along -x of W), as in the loopback backend.
+BODY_OFFSET_M = np.array([0.94, 0.25, 0.19])  # thorax minus the effector's start position, in W
+FACING = np.diag([-1.0, -1.0, 1.0])
+SWAY_M, SWAY_HZ = 0.01, 0.3
+
+
+def _body_pose(start_m: np.ndarray, t_s: float) -> RigidPose:
+    sway = SWAY_M * np.sin(2.0 * np.pi * SWAY_HZ * t_s)
+    return RigidPose(start_m + BODY_OFFSET_M + np.array([sway, sway, 0.0]), FACING)
 
 
 def _config(model: RobotModel) -> Config:
@@ -36,7 +48,16 @@ def _config(model: RobotModel) -> Config:
         {"min_m": [x + 0.10, y - 0.10, z - 0.10], "max_m": [x + 0.14, y + 0.10, z + 0.10]},
         {"min_m": [x - 0.45, y + 0.12, z + 0.10], "max_m": [x - 0.25, y + 0.30, z + 0.40]},
     ]
-    return Config.model_validate({"control": {"solver": "qp"}, "safety": {"keep_out_boxes_in_world": boxes}})
+    # The body box, in E_H: with the body at rest it spans [x - 0.1, x + 0.1] x [y - 0.25, y - 0.13] x
+    # [z - 0.1, z + 0.05] in W, beside the effector (FACING turns x and y).
+    bx, by, bz = BODY_OFFSET_M.tolist()
+    body_box = {"min_m": [bx - 0.1, by + 0.13, -bz - 0.1], "max_m": [bx + 0.1, by + 0.25, -bz + 0.05]}
+    return Config.model_validate(
+        {
+            "control": {"solver": "qp", "qp": {"body_boxes": [body_box]}},
+            "safety": {"keep_out_boxes_in_world": boxes},
+        }
+    )
 
 
 def run(ticks: int) -> dict[str, float]:
@@ -55,8 +76,10 @@ def run(ticks: int) -> dict[str, float]:
     qp_s: list[float] = []
     iterations: list[int] = []
     failures: dict[str, int] = {}
+    body_box_ticks = 0
     for k in range(ticks):
         target = targets[k // TARGET_EVERY]
+        body = _body_pose(start.position, k * TICK_S)
         started = time.perf_counter()
         pose, jacobian = model.effector_pose_and_jacobian(q)
         resolved_rate(
@@ -72,11 +95,12 @@ def run(ticks: int) -> dict[str, float]:
         dls_s.append(time.perf_counter() - started)
         started = time.perf_counter()
         pose, jacobian = model.effector_pose_and_jacobian(q)
-        result = servo.step(pose, jacobian, target, start.rotation, q, command, TICK_S)
+        result = servo.step(pose, jacobian, target, start.rotation, q, command, TICK_S, body)
         qp_s.append(time.perf_counter() - started)
         if isinstance(result, Solved):
             command = result.joint_velocities_rad_s
             iterations.append(result.iterations)
+            body_box_ticks += any(name.startswith("body_box:") for name in result.active)
         else:
             failures[result.reason] = failures.get(result.reason, 0) + 1
             command = np.zeros(model.joint_count)
@@ -91,6 +115,8 @@ def run(ticks: int) -> dict[str, float]:
         "qp_iterations_p99": float(np.percentile(iterations, 99)) if iterations else 0.0,
         # Ticks where no constraint bound and the free minimiser was the answer (no solver call).
         "qp_unconstrained_share": float(np.mean(np.array(iterations) == 0)) if iterations else 0.0,
+        # Ticks where the body box's row bound the solution.
+        "qp_body_box_active_share": body_box_ticks / ticks,
     }
     figures.update({f"qp_failures_{reason}": float(count) for reason, count in sorted(failures.items())})
     figures["p50_ratio"] = figures["qp_tick_us_p50"] / figures["dls_tick_us_p50"]

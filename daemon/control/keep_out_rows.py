@@ -134,18 +134,21 @@ class KeepOutRows:
         # p_B = R^T (p_W - t), row by row.
         positions_in_body = (positions_in_world - origin) @ rotation
         faces, gaps = _nearest_faces(positions_in_body, self._body_low, self._body_high)
-        carried = previous if velocity_dt_s > 0.0 else None  # no time between them: the box is still
-        for k in np.flatnonzero(gaps <= self._activation_m).tolist():
+        near = np.flatnonzero(gaps <= self._activation_m).tolist()
+        face_velocities = None  # no previous pose, or no time since it: the box is still
+        if near and previous is not None and velocity_dt_s > 0.0:
+            # The body-fixed points where the arm points are, from where the previous pose had them:
+            # the velocity of the box's surface there [m/s].
+            was_at = positions_in_body @ previous.rotation.T + previous.position
+            face_velocities = (positions_in_world - was_at) / velocity_dt_s
+        for k in near:
             point, box = self._body_pairs[k]
             face = int(faces[k])
             sign = 1.0 if face % 2 else -1.0
             normal_in_world = sign * rotation[:, face // 2]
             bound = -self._gamma * float(gaps[k]) / dt_s
-            if carried is not None:
-                # The body-fixed point where the arm point is, from where the previous pose had it.
-                was_at = carried.transform_point(positions_in_body[k])
-                face_velocity = (positions_in_world[k] - was_at) / velocity_dt_s
-                bound += float(normal_in_world @ face_velocity)
+            if face_velocities is not None:
+                bound += float(normal_in_world @ face_velocities[k])
             rows[offset + k] = normal_in_world @ points[point][1]
             row_low[offset + k] = bound
             names[offset + k] = f"body_box:{box}:{self._frames[point]}:{FACE_NAMES[face]}"
