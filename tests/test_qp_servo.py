@@ -3,6 +3,8 @@ when nothing can hold, and arm points that never enter a keep-out box (alone and
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -24,7 +26,9 @@ TICK_S = 0.005
 QP = {"time_limit_s": 0.05}
 
 
-def _config(qp: dict[str, object] | None = None, boxes: list[dict[str, object]] | None = None) -> Config:
+def _config(
+    qp: dict[str, object] | None = None, boxes: Sequence[Mapping[str, object]] | None = None
+) -> Config:
     return Config.model_validate(
         {
             "control": {"solver": "qp", "qp": {**QP, **(qp or {})}},
