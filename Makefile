@@ -1,7 +1,7 @@
 # bodylink: two commands do all the set-up.
 #   make run   create .venv if needed, install, start the daemon on the loopback backend (real time)
 #   make test  the same set-up, then lint (ruff, import contracts), type-check and the whole test suite
-#   make test-fast  the tests not marked slow (no real clock, processes, Zenoh; no lint): about 30 s
+#   make test-fast  the tests not marked slow (no Zenoh session, no long trial, no lint): about 30 s
 #
 # System packages: none for the loopback backend. The test suite uses systemd-analyze (Debian: systemd)
 # to verify scripts/bodylink.service and skips that one test, saying so, where it is absent; .ci/run
