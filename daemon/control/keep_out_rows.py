@@ -43,8 +43,8 @@ def _nearest_faces(positions: FloatArray, low: FloatArray, high: FloatArray) -> 
     separations = np.empty((positions.shape[0], 6))
     separations[:, 0::2] = low - positions  # x_min, y_min, z_min: outside below the low corner
     separations[:, 1::2] = positions - high
-    faces = separations.argmax(axis=1)
-    return faces, separations[np.arange(positions.shape[0]), faces]
+    # The largest separation is the one at the argmax (the same number): two reductions, no gather.
+    return separations.argmax(axis=1), separations.max(axis=1)
 
 
 class KeepOutRows:
@@ -68,9 +68,17 @@ class KeepOutRows:
         activation_distance_m: float,
         gamma: float,
     ) -> None:
-        self._frames = frames
         self._fixed_pairs, self._fixed_low, self._fixed_high = _grown(fixed_boxes, radii_m)
         self._body_pairs, self._body_low, self._body_high = _grown(body_boxes, radii_m)
+        # Each pair's row name per face (FACE_NAMES order), made once rather than every tick.
+        self._fixed_names = [
+            [f"keep_out:{box}:{frames[point]}:{face}" for face in FACE_NAMES]
+            for point, box in self._fixed_pairs
+        ]
+        self._body_names = [
+            [f"body_box:{box}:{frames[point]}:{face}" for face in FACE_NAMES]
+            for point, box in self._body_pairs
+        ]
         self._activation_m = activation_distance_m
         self._gamma = gamma
         self.count = len(self._fixed_pairs) + len(self._body_pairs)
@@ -102,12 +110,12 @@ class KeepOutRows:
             positions = np.array([points[p][0] for p, _ in self._fixed_pairs])
             faces, gaps = _nearest_faces(positions, self._fixed_low, self._fixed_high)
             for k in np.flatnonzero(gaps <= self._activation_m).tolist():
-                point, box = self._fixed_pairs[k]
+                point = self._fixed_pairs[k][0]
                 face = int(faces[k])
                 sign = 1.0 if face % 2 else -1.0  # a max face's outward normal is +axis, a min face's -axis
                 rows[k] = sign * points[point][1][face // 2]
                 row_low[k] = -self._gamma * float(gaps[k]) / dt_s
-                names[k] = f"keep_out:{box}:{self._frames[point]}:{FACE_NAMES[face]}"
+                names[k] = self._fixed_names[k][face]
         if self._body_pairs:
             if body_pose_in_world is None:
                 raise ValueError("body boxes need the body pose")
@@ -142,7 +150,7 @@ class KeepOutRows:
             was_at = positions_in_body @ previous.rotation.T + previous.position
             face_velocities = (positions_in_world - was_at) / velocity_dt_s
         for k in near:
-            point, box = self._body_pairs[k]
+            point = self._body_pairs[k][0]
             face = int(faces[k])
             sign = 1.0 if face % 2 else -1.0
             normal_in_world = sign * rotation[:, face // 2]
@@ -151,4 +159,4 @@ class KeepOutRows:
                 bound += float(normal_in_world @ face_velocities[k])
             rows[offset + k] = normal_in_world @ points[point][1]
             row_low[offset + k] = bound
-            names[offset + k] = f"body_box:{box}:{self._frames[point]}:{FACE_NAMES[face]}"
+            names[offset + k] = self._body_names[k][face]

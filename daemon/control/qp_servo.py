@@ -84,20 +84,42 @@ class QpSettings:
     nominal_dt_s: float
 
 
-class Solved(NamedTuple):
+class _Bounds(NamedTuple):
+    """A solve's bounds and rows, kept with its solution to name the active ones."""
+
+    low: FloatArray
+    high: FloatArray
+    safe_low: FloatArray
+    safe_high: FloatArray
+    cap: FloatArray
+    rows: FloatArray
+    row_low: FloatArray
+    names: list[str]
+
+
+@dataclass(frozen=True)
+class Solved:
     """Attributes:
     joint_velocities_rad_s: the command [rad/s].
     iterations: the solver's iterations (0: the free minimiser met every constraint, no solve).
-    active: the constraints met at the solution (``joint_speed:<j>``, ``joint_limit:<j>``,
-        ``acceleration:<j>`` with joints from 1, ``keep_out:<box>:<frame>:<face>``,
-        ``body_box:<box>:<frame>:<face>`` with boxes from 0 in their config list).
     scale: the factor the twist was scaled by under the speed caps, in (0, 1].
+    bounds: what :attr:`active` is judged against (the solve's bounds and rows); None: nothing bound.
     """
 
     joint_velocities_rad_s: FloatArray
     iterations: int
-    active: tuple[str, ...]
     scale: float
+    bounds: _Bounds | None = None
+
+    @property
+    def active(self) -> tuple[str, ...]:
+        """The constraints met at the solution (``joint_speed:<j>``, ``joint_limit:<j>``,
+        ``acceleration:<j>`` with joints from 1, ``keep_out:<box>:<frame>:<face>``,
+        ``body_box:<box>:<frame>:<face>`` with boxes from 0 in their config list): worked out when
+        asked (tests, benchmarks), not every tick."""
+        if self.bounds is None:
+            return ()
+        return _active(self.joint_velocities_rad_s, *self.bounds)
 
 
 class Failed(NamedTuple):
@@ -270,12 +292,13 @@ class QpServo:
         step = settings.joint_acceleration_rad_s2 * dt
         # The acceleration window clipped into the safe range: where they do not meet, the safe end
         # nearest to the window (the joint slows as fast as it may; the limiter shapes the rest).
-        low = np.clip(previous_command_rad_s - step, safe_low, safe_high)
-        high = np.clip(previous_command_rad_s + step, safe_low, safe_high)
+        # (np.minimum(np.maximum(...)) is np.clip's own formula, without its overhead.)
+        low = np.minimum(np.maximum(previous_command_rad_s - step, safe_low), safe_high)
+        high = np.minimum(np.maximum(previous_command_rad_s + step, safe_low), safe_high)
 
         rows, row_low, names = self._box_rows(joint_positions_rad, dt, previous_body, max(dt_s, 0.0))
         if rows.shape[0]:
-            nearest = np.clip(previous_command_rad_s, low, high)
+            nearest = np.minimum(np.maximum(previous_command_rad_s, low), high)
             if np.any(rows @ nearest < row_low - _ACTIVE_TOLERANCE):
                 # The previous command already breaks a box row: the window may leave no feasible
                 # command, the safe range always does (0 is in it, and in every row of a point outside).
@@ -293,7 +316,7 @@ class QpServo:
             and bool(np.all(free <= high))
             and (not rows.shape[0] or bool(np.all(rows @ free >= row_low)))
         ):
-            return Solved(free, 0, (), scale)
+            return Solved(free, 0, scale)
         return self._solve(
             hessian, gradient, rows, row_low, low, high, names, scale, safe_low, safe_high, cap
         )
@@ -374,8 +397,8 @@ class QpServo:
         if not np.isfinite(velocities).all():
             self._restart_solver()
             return Failed(LimitReason.QP_FAILED)
-        active = _active(velocities, low, high, safe_low, safe_high, cap, rows, row_low, names)
-        return Solved(velocities, int(result.info.iter), active, scale)
+        bounds = _Bounds(low, high, safe_low, safe_high, cap, rows, row_low, names)
+        return Solved(velocities, int(result.info.iter), scale, bounds)
 
 
 def _active(

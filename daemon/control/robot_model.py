@@ -60,6 +60,10 @@ class RobotModel:
         self._frame_id = self._model.getFrameId(self.spec.effector_frame)
         # A reference into ``_data`` (Pinocchio updates it in place): looked up once, not per tick.
         self._effector_placement = self._data.oMf[self._frame_id]
+        # The joint angles ``_data`` holds the Jacobians and frame placements of (None: unknown, or
+        # only the placements): the arm points' kinematics reuse the effector's pass at the same joints.
+        self._jacobians_at: bytes | None = None
+        self._placements: dict[int, pin.SE3] = {}
         joints = list(self._model.joints)[1:]
         self.joint_count = len(joints)
         self._idx_q = [int(j.idx_q) for j in joints]
@@ -97,7 +101,9 @@ class RobotModel:
     @property
     def pinocchio_model_and_data(self) -> tuple[pin.Model, pin.Data]:
         """Pinocchio's model and the data this object computes in (the servo floor's benchmark
-        calls Pinocchio on them directly)."""
+        calls Pinocchio on them directly). The caller may change the data: nothing computed is reused
+        after this."""
+        self._jacobians_at = None
         return self._model, self._data
 
     @property
@@ -133,6 +139,7 @@ class RobotModel:
         """Pose of the effector frame in W."""
         q = self.configuration(joint_positions_rad)
         pin.framesForwardKinematics(self._model, self._data, q)
+        self._jacobians_at = None  # placements at q, but not the Jacobians
         return self._in_world(*self._placement())
 
     def _placement(self) -> tuple[FloatArray, FloatArray]:
@@ -154,8 +161,10 @@ class RobotModel:
         to its angular velocity in W [rad/s]. The pose is the effector's in W.
         """
         q = self.configuration(joint_positions_rad)
+        self._jacobians_at = None
         pin.computeJointJacobians(self._model, self._data, q)
         pin.updateFramePlacements(self._model, self._data)
+        self._jacobians_at = q.tobytes()
         jacobian = pin.getFrameJacobian(
             self._model, self._data, self._frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
@@ -194,12 +203,18 @@ class RobotModel:
         same world alignment as the first three rows of :meth:`effector_pose_and_jacobian`.
         """
         q = self.configuration(joint_positions_rad)
-        pin.computeJointJacobians(self._model, self._data, q)
-        pin.updateFramePlacements(self._model, self._data)
+        if q.tobytes() != self._jacobians_at:  # else: the effector's pass at these joints holds them
+            self._jacobians_at = None
+            pin.computeJointJacobians(self._model, self._data, q)
+            pin.updateFramePlacements(self._model, self._data)
+            self._jacobians_at = q.tobytes()
         base = self._base_in_world
         points: list[tuple[FloatArray, FloatArray]] = []
         for frame_id in frame_ids:
-            position = np.array(self._data.oMf[frame_id].translation, dtype=np.float64)
+            placement = self._placements.get(frame_id)
+            if placement is None:  # a reference into _data, updated in place: looked up once
+                placement = self._placements[frame_id] = self._data.oMf[frame_id]
+            position = np.array(placement.translation, dtype=np.float64)
             linear = np.array(
                 pin.getFrameJacobian(
                     self._model, self._data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
