@@ -12,6 +12,7 @@ import xml.etree.ElementTree as ET
 from importlib import resources
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -245,3 +246,35 @@ def test_an_identity_base_returns_the_kinematics_unchanged(gen3: RobotModel) -> 
     pose, jacobian = placed.effector_pose_and_jacobian(angles)
     pose0, jacobian0 = gen3.effector_pose_and_jacobian(angles)
     assert np.array_equal(pose.position, pose0.position) and np.array_equal(jacobian, jacobian0)
+
+
+@pytest.mark.parametrize("name", sorted(MODEL_SPECS))
+def test_arm_points_reuse_the_effector_pass_only_at_the_same_joints(name: str) -> None:
+    """The arm points' kinematics come from the effector's pass when it was at the same joints, and
+    are computed afresh after any other call moved the model's data: always the fresh numbers."""
+    model, fresh = RobotModel(name), RobotModel(name)
+    frames = tuple(model.frame_id(frame) for frame in model.frame_names[-3:])
+    rng = np.random.default_rng(5)
+    start = model.start_joint_positions_rad
+    poses = [start + rng.uniform(-0.3, 0.3, start.size) for _ in range(4)]
+
+    def same_as_fresh(angles: np.ndarray) -> None:
+        for (position, jacobian), (expected_position, expected_jacobian) in zip(
+            model.frame_points_and_jacobians(angles, frames),
+            fresh.frame_points_and_jacobians(angles, frames),
+            strict=True,
+        ):
+            assert np.array_equal(position, expected_position) and np.array_equal(jacobian, expected_jacobian)
+
+    model.effector_pose_and_jacobian(poses[0])
+    same_as_fresh(poses[0])  # reused
+    model.effector_pose_and_jacobian(poses[0])
+    model.effector_pose(poses[1])  # the placements moved to other joints, the Jacobians did not
+    same_as_fresh(poses[0])
+    model.effector_pose_and_jacobian(poses[2])
+    same_as_fresh(poses[3])  # other joints than the pass held
+    model.effector_pose_and_jacobian(poses[2])
+    pin_model, pin_data = model.pinocchio_model_and_data  # whoever takes the data may move it
+    pin.forwardKinematics(pin_model, pin_data, model.configuration(poses[1]))
+    pin.updateFramePlacements(pin_model, pin_data)
+    same_as_fresh(poses[2])
