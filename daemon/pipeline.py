@@ -333,9 +333,11 @@ class ControlPipeline:
                 in_fault(stop_reason) if self.supervisor.status == "fault" else latched(stop_reason)
             )
         summary = TickSummary(self.supervisor.status, tuple(reasons), stop_reason, output.condition_number)
+        joints = sensed.feedback.positions_rad
+        keep_out = self.control_law.keep_out_view(joints, sensed.frame.body_pose_in_world)
         state = build_state(
             now_s, self.tick, self.mode, summary, sensed.frame, link_output, self._effector_position_shown,
-            sensed.feedback.positions_rad, command, target,
+            sensed.feedback.positions_rad, command, target, keep_out,
         )  # fmt: skip
         self.tick += 1
         self.last_state = state

@@ -70,6 +70,33 @@ class SourcesMessage(_Frozen):
     joystick: SourceMessage
 
 
+class BoxMessage(_Frozen):
+    """A keep-out box this tick: its centre and axes in W and its half extents along those axes."""
+
+    kind: Literal["fixed", "body"] = Field(
+        description="fixed: safety.keep_out_boxes_in_world; body: control.qp.body_boxes, at the body pose"
+    )
+    index: int = Field(ge=0, description="the box's place in its config list, from 0")
+    center_in_world: Vector3 = Field(description="the box's centre in W [m]")
+    quat_xyzw: Quaternion = Field(description="the box's axes in W (identity for a fixed box)")
+    half_extents_m: Vector3 = Field(description="half its size along its own axes [m]")
+
+
+class ArmPointMessage(_Frozen):
+    """A point of the arm kept out of the boxes (``control.qp.arm_points``), as a sphere."""
+
+    frame: str = Field(description="the robot model's link frame")
+    position_in_world: Vector3 = Field(description="the frame's origin in W this tick [m]")
+    radius_m: float = Field(ge=0.0, description="the sphere kept out of every box [m]")
+
+
+class KeepOutMessage(_Frozen):
+    """What the QP servo keeps apart this tick: every box and every arm point."""
+
+    boxes: tuple[BoxMessage, ...] = Field(description="the boxes, fixed ones first")
+    arm_points: tuple[ArmPointMessage, ...] = Field(description="the arm points and their radii")
+
+
 class StateMessage(_Frozen):
     """One tick of the daemon, as the headset renders it.
 
@@ -106,6 +133,11 @@ class StateMessage(_Frozen):
     joint_positions: tuple[float, ...] = Field(description="measured joint angles, joint_1 first [rad]")
     joint_velocity_command: tuple[float, ...] = Field(description="joint velocities sent this tick [rad/s]")
     target: TargetMessage | None = Field(description="the current target, null when none is shown")
+    keep_out: KeepOutMessage | None = Field(
+        None,
+        description="the QP servo's keep-out boxes (body boxes at this tick's body pose, or the last one "
+        "seen since the arm) and arm points; null with the pseudo-inverse (control.solver: dls)",
+    )
 
 
 def encode_state(message: StateMessage) -> bytes:

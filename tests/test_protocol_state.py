@@ -43,11 +43,19 @@ def state_document(**overrides: Any) -> dict[str, Any]:
         "stop_reason": None,
         "sources": {
             "body": {
-                "state": "fresh", "age_s": 0.004, "frame_number": 1481, "dropped": 0, "health": None,
+                "state": "fresh",
+                "age_s": 0.004,
+                "frame_number": 1481,
+                "dropped": 0,
+                "health": None,
                 "last_drop_reason": None,
             },
             "joystick": {
-                "state": "at_rest", "age_s": 2.5, "frame_number": None, "dropped": 1, "health": None,
+                "state": "at_rest",
+                "age_s": 2.5,
+                "frame_number": None,
+                "dropped": 1,
+                "health": None,
                 "last_drop_reason": "non_finite",
             },
         },
@@ -60,6 +68,27 @@ def state_document(**overrides: Any) -> dict[str, Any]:
         "joint_positions": [0.0, 0.26, 3.14, -2.27, 0.0, 0.96, 1.57],
         "joint_velocity_command": [0.01, -0.02, 0.0, 0.03, 0.0, 0.0, -0.01],
         "target": {"index": 3, "position_in_world": [0.6, 0.1, 0.5], "radius": 0.02},
+        "keep_out": {
+            "boxes": [
+                {
+                    "kind": "fixed",
+                    "index": 0,
+                    "center_in_world": [0.5, 0.3, 0.4],
+                    "quat_xyzw": [0.0, 0.0, 0.0, 1.0],
+                    "half_extents_m": [0.1, 0.05, 0.2],
+                },
+                {
+                    "kind": "body",
+                    "index": 0,
+                    "center_in_world": [0.9, 0.2, 1.0],
+                    "quat_xyzw": [0.0, 0.0, 0.3826834, 0.9238795],
+                    "half_extents_m": [0.2, 0.25, 0.3],
+                },
+            ],
+            "arm_points": [
+                {"frame": "end_effector_link", "position_in_world": [0.56, 0.001, 0.431], "radius_m": 0.05}
+            ],
+        },
     }
     document.update(overrides)
     return document
@@ -83,6 +112,14 @@ def test_a_message_without_the_last_drop_reason_still_decodes() -> None:
     decoded = decode_state(json.dumps(document).encode())
     assert decoded.sources.body.last_drop_reason is None
     assert decoded.sources.joystick.last_drop_reason is None
+
+
+def test_a_message_without_keep_out_still_decodes() -> None:
+    """``keep_out`` was added to schema 2 with a default (null: the pseudo-inverse, or a daemon from
+    before it): such messages and recordings still decode."""
+    document = state_document()
+    del document["keep_out"]
+    assert decode_state(json.dumps(document).encode()).keep_out is None
 
 
 def test_round_trip_keeps_every_float_exactly() -> None:

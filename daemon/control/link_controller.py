@@ -25,6 +25,7 @@ from common.rotations import Mat3, RigidPose
 from common.vocabulary import ControlMode
 from daemon.config.models import Config
 from daemon.control.allowed_space import AllowedSpace
+from daemon.control.keep_out_view import KeepOutView
 from daemon.control.qp_servo import Failed, QpServo
 from daemon.control.resolved_rate import ServoLimits, resolved_rate
 from daemon.control.robot_model import RobotModel
@@ -160,6 +161,14 @@ class LinkController:
         if servo.scale < 1.0:
             reasons.append(LimitReason.SPEED_LIMITED)
         return link_output, servo.joint_velocities_rad_s
+
+    def keep_out_view(
+        self, joint_positions_rad: np.ndarray, body_pose_in_world: RigidPose | None
+    ) -> KeepOutView | None:
+        """What the QP servo keeps apart, for the state (None with the pseudo-inverse)."""
+        if self._qp is None:
+            return None
+        return self._qp.keep_out_view(joint_positions_rad, body_pose_in_world)
 
     def held_output(self, effector_position_in_world: np.ndarray, stopping: bool) -> LinkOutput:
         """Not armed. While stopping, the desired point shown is where the link was left; once

@@ -50,6 +50,7 @@ from common.rotations import Mat3, RigidPose, Vec3
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
 from daemon.control.allowed_space import Box
 from daemon.control.keep_out_rows import INFINITY, KeepOutRows
+from daemon.control.keep_out_view import KeepOutView, place_keep_out
 from daemon.control.resolved_rate import ServoLimits, damped_least_squares, limit_scale, pose_error_twist
 from daemon.control.robot_model import RobotModel
 
@@ -177,6 +178,7 @@ class QpServo:
         self._settings = settings
         self._arm_points = arm_points
         self._frame_ids = tuple(point.frame_id for point in arm_points)
+        self._fixed_boxes, self._body_boxes = keep_out, body_boxes
         n = model.joint_count
         self._n = n
         self._keep_out = KeepOutRows(
@@ -219,6 +221,23 @@ class QpServo:
         )
         body_boxes = tuple(Box(np.array(box.min_m), np.array(box.max_m)) for box in qp.body_boxes)
         return cls(model, limits, keep_out, arm_points_of(config, model), settings, body_boxes)
+
+    def keep_out_view(
+        self, joint_positions_rad: FloatArray, body_pose_in_world: RigidPose | None
+    ) -> KeepOutView:
+        """The boxes and arm points as the state shows them; the body boxes at ``body_pose_in_world``,
+        or where the servo last placed them (left out when it never did)."""
+        body = body_pose_in_world if body_pose_in_world is not None else self._body_pose_in_world
+        return place_keep_out(
+            self._model,
+            tuple(point.frame for point in self._arm_points),
+            self._frame_ids,
+            tuple(point.radius_m for point in self._arm_points),
+            self._fixed_boxes,
+            self._body_boxes,
+            joint_positions_rad,
+            body,
+        )
 
     def _new_solver(self) -> proxqp.dense.QP:
         solver = proxqp.dense.QP(self._n, 0, self._keep_out.count, True)

@@ -11,10 +11,14 @@ from pydantic import BaseModel
 
 from common.reasons import LimitReason, with_detail
 from common.vocabulary import ControlMode, Status
+from daemon.control.keep_out_view import KeepOutView
 from daemon.control.virtual_link import LinkOutput
 from daemon.sense.input_frame import InputFrame
 from protocol.state import (
     SCHEMA_VERSION,
+    ArmPointMessage,
+    BoxMessage,
+    KeepOutMessage,
     PoseMessage,
     SourceMessage,
     SourcesMessage,
@@ -56,6 +60,30 @@ def _shown(values: np.ndarray, reasons: list[str], name: str) -> tuple[float, ..
 def _shown3(values: np.ndarray, reasons: list[str], name: str) -> tuple[float, float, float]:
     x, y, z = _shown(values, reasons, name)
     return (x, y, z)
+
+
+def _keep_out(view: KeepOutView, reasons: list[str]) -> KeepOutMessage:
+    boxes = tuple(
+        construct(
+            BoxMessage,
+            kind=box.kind,
+            index=box.index,
+            center_in_world=_shown3(box.center_in_world, reasons, "keep_out"),
+            quat_xyzw=tuple(_shown(box.quat_xyzw, reasons, "keep_out")),
+            half_extents_m=_shown3(box.half_extents_m, reasons, "keep_out"),
+        )
+        for box in view.boxes
+    )
+    points = tuple(
+        construct(
+            ArmPointMessage,
+            frame=point.frame,
+            position_in_world=_shown3(point.position_in_world, reasons, "keep_out"),
+            radius_m=point.radius_m,
+        )
+        for point in view.arm_points
+    )
+    return construct(KeepOutMessage, boxes=boxes, arm_points=points)
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,8 +132,10 @@ def build_state(
     joint_positions: np.ndarray,
     command: np.ndarray,
     target: TargetMessage | None,
+    keep_out: KeepOutView | None = None,
 ) -> StateMessage:
-    """The state message of one tick (every number was checked finite upstream)."""
+    """The state message of one tick (every number was checked finite upstream; ``keep_out``: the QP
+    servo's boxes and arm points, None with the pseudo-inverse)."""
     body_sample = frame.body_sample
     body = None
     if body_sample is not None and frame.body_pose_in_world is not None:
@@ -144,4 +174,5 @@ def build_state(
         joint_positions=joints,
         joint_velocity_command=sent,
         target=target,
+        keep_out=None if keep_out is None else _keep_out(keep_out, reasons),
     )
