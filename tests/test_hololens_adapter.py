@@ -41,6 +41,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # Zenoh sessions
 
 zenoh = pytest.importorskip("zenoh")
 
+
 def yaw_quat(angle_deg: float) -> tuple[float, float, float, float]:
     half = math.radians(angle_deg) / 2.0
     return (0.0, 0.0, math.sin(half), math.cos(half))
