@@ -265,6 +265,18 @@ def test_arm_points_reuse_the_effector_pass_only_at_the_same_joints(name: str) -
             strict=True,
         ):
             assert np.array_equal(position, expected_position) and np.array_equal(jacobian, expected_jacobian)
+        for position, expected in zip(
+            model.frame_positions(angles, frames), fresh.frame_positions(angles, frames), strict=True
+        ):
+            assert np.array_equal(position, expected)
+        assert all(
+            np.array_equal(position, with_jacobian[0])
+            for position, with_jacobian in zip(
+                fresh.frame_positions(angles, frames),
+                fresh.frame_points_and_jacobians(angles, frames),
+                strict=True,
+            )
+        )
 
     model.effector_pose_and_jacobian(poses[0])
     same_as_fresh(poses[0])  # reused

@@ -49,30 +49,35 @@ class KeepOutView:
 _IDENTITY_XYZW = np.array([0.0, 0.0, 0.0, 1.0])
 
 
+def placed_fixed_boxes(boxes: tuple[Box, ...]) -> tuple[PlacedBox, ...]:
+    """The boxes fixed in W as the state shows them (the same every tick: made once)."""
+    return tuple(
+        PlacedBox("fixed", k, (box.min_m + box.max_m) / 2.0, _IDENTITY_XYZW, (box.max_m - box.min_m) / 2.0)
+        for k, box in enumerate(boxes)
+    )
+
+
 def place_keep_out(
     model: RobotModel,
     frames: tuple[str, ...],
     frame_ids: tuple[int, ...],
     radii_m: tuple[float, ...],
-    fixed_boxes: tuple[Box, ...],
+    fixed_boxes: tuple[PlacedBox, ...],
     body_boxes: tuple[Box, ...],
     joint_positions_rad: FloatArray,
     body_pose_in_world: RigidPose | None,
 ) -> KeepOutView:
-    """The boxes (body boxes at ``body_pose_in_world``, left out while it is None) and the arm points
-    at ``joint_positions_rad`` [rad]."""
-    boxes = [
-        PlacedBox("fixed", k, (box.min_m + box.max_m) / 2.0, _IDENTITY_XYZW, (box.max_m - box.min_m) / 2.0)
-        for k, box in enumerate(fixed_boxes)
-    ]
+    """The fixed boxes (:func:`placed_fixed_boxes`), the body boxes at ``body_pose_in_world`` (left
+    out while it is None) and the arm points at ``joint_positions_rad`` [rad]."""
+    boxes = list(fixed_boxes)
     if body_pose_in_world is not None:
         quat = matrix_to_quat(body_pose_in_world.rotation)
         for k, box in enumerate(body_boxes):
             center = body_pose_in_world.transform_point((box.min_m + box.max_m) / 2.0)
             boxes.append(PlacedBox("body", k, center, quat, (box.max_m - box.min_m) / 2.0))
-    positions = model.frame_points_and_jacobians(joint_positions_rad, frame_ids)
+    positions = model.frame_positions(joint_positions_rad, frame_ids)
     points = tuple(
         PlacedPoint(frame, position, radius)
-        for frame, (position, _), radius in zip(frames, positions, radii_m, strict=True)
+        for frame, position, radius in zip(frames, positions, radii_m, strict=True)
     )
     return KeepOutView(tuple(boxes), points)

@@ -50,7 +50,7 @@ from common.rotations import Mat3, RigidPose, Vec3
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
 from daemon.control.allowed_space import Box
 from daemon.control.keep_out_rows import INFINITY, KeepOutRows
-from daemon.control.keep_out_view import KeepOutView, place_keep_out
+from daemon.control.keep_out_view import KeepOutView, place_keep_out, placed_fixed_boxes
 from daemon.control.resolved_rate import ServoLimits, damped_least_squares, limit_scale, pose_error_twist
 from daemon.control.robot_model import RobotModel
 
@@ -178,7 +178,7 @@ class QpServo:
         self._settings = settings
         self._arm_points = arm_points
         self._frame_ids = tuple(point.frame_id for point in arm_points)
-        self._fixed_boxes, self._body_boxes = keep_out, body_boxes
+        self._fixed_boxes_shown, self._body_boxes = placed_fixed_boxes(keep_out), body_boxes
         n = model.joint_count
         self._n = n
         self._keep_out = KeepOutRows(
@@ -233,7 +233,7 @@ class QpServo:
             tuple(point.frame for point in self._arm_points),
             self._frame_ids,
             tuple(point.radius_m for point in self._arm_points),
-            self._fixed_boxes,
+            self._fixed_boxes_shown,
             self._body_boxes,
             joint_positions_rad,
             body,

@@ -202,26 +202,42 @@ class RobotModel:
         The Jacobian maps joint velocities [rad/s] to the origin's linear velocity in W [m/s]: the
         same world alignment as the first three rows of :meth:`effector_pose_and_jacobian`.
         """
-        q = self.configuration(joint_positions_rad)
-        if q.tobytes() != self._jacobians_at:  # else: the effector's pass at these joints holds them
-            self._jacobians_at = None
-            pin.computeJointJacobians(self._model, self._data, q)
-            pin.updateFramePlacements(self._model, self._data)
-            self._jacobians_at = q.tobytes()
+        self._kinematics_at(joint_positions_rad)
         base = self._base_in_world
         points: list[tuple[FloatArray, FloatArray]] = []
         for frame_id in frame_ids:
-            placement = self._placements.get(frame_id)
-            if placement is None:  # a reference into _data, updated in place: looked up once
-                placement = self._placements[frame_id] = self._data.oMf[frame_id]
-            position = np.array(placement.translation, dtype=np.float64)
             linear = np.array(
                 pin.getFrameJacobian(
                     self._model, self._data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
                 )[:3]
             )
             if base is not None:
-                position = base.rotation @ position + base.position
                 linear = base.rotation @ linear
-            points.append((position, linear))
+            points.append((self._frame_position(frame_id), linear))
         return points
+
+    def frame_positions(
+        self, joint_positions_rad: FloatArray, frame_ids: tuple[int, ...]
+    ) -> list[FloatArray]:
+        """The positions [m] in W of the frames' origins (:meth:`frame_points_and_jacobians` without
+        the Jacobians: what a display shows)."""
+        self._kinematics_at(joint_positions_rad)
+        return [self._frame_position(frame_id) for frame_id in frame_ids]
+
+    def _kinematics_at(self, joint_positions_rad: FloatArray) -> None:
+        """Pinocchio's joint Jacobians and frame placements at these joints in ``_data``."""
+        q = self.configuration(joint_positions_rad)
+        if q.tobytes() != self._jacobians_at:  # else: the effector's pass at these joints holds them
+            self._jacobians_at = None
+            pin.computeJointJacobians(self._model, self._data, q)
+            pin.updateFramePlacements(self._model, self._data)
+            self._jacobians_at = q.tobytes()
+
+    def _frame_position(self, frame_id: int) -> FloatArray:
+        """A frame's origin in W [m], from ``_data``'s last placements."""
+        placement = self._placements.get(frame_id)
+        if placement is None:  # a reference into _data, updated in place: looked up once
+            placement = self._placements[frame_id] = self._data.oMf[frame_id]
+        position = np.array(placement.translation, dtype=np.float64)
+        base = self._base_in_world
+        return position if base is None else base.rotation @ position + base.position
