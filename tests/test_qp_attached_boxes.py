@@ -9,14 +9,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from kit.safety_helpers import ScriptedInputs, arm, at_rest, mode_config, scripted_pipeline
+from kit.safety_helpers import ScriptedInputs, arm, at_rest, control_law, mode_config, scripted_pipeline
 
 from common.arrays import FloatArray
 from common.reasons import LimitReason
 from common.rotations import RigidPose, quat_to_matrix
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
 from daemon.control.allowed_space import Box
-from daemon.control.link_controller import LinkController
 from daemon.control.qp_servo import Failed, QpServo, Solved
 from daemon.control.robot_model import RobotModel
 from daemon.limit.output_limiter import OutputLimits
@@ -189,10 +188,7 @@ def test_with_body_boxes_and_no_body_pose_seen_the_servo_fails_body_box_unplaced
         _servo(_config([])).step(pose, jacobian, pose.position, pose.rotation, q, zero, TICK_S), Solved
     )
 
-    controller = LinkController(
-        config, OutputLimits.from_config(config, GEN3).servo_limits,
-        OutputLimits.from_config(config, GEN3).allowed_space, GEN3,
-    )  # fmt: skip
+    controller = control_law(config, GEN3)
     controller.anchor(pose)
     reasons: list[str] = []
     frame = ScriptedInputs(config, lambda t: None, at_rest).read(0.0)

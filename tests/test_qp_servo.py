@@ -9,13 +9,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from kit.safety_helpers import ScriptedInputs, arm, at_rest, mode_config, scripted_pipeline
+from kit.safety_helpers import ScriptedInputs, arm, at_rest, control_law, mode_config, scripted_pipeline
 
 from common.arrays import FloatArray
 from common.reasons import LimitReason, parse_reason
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
 from daemon.control.allowed_space import Box
-from daemon.control.link_controller import LinkController
 from daemon.control.qp_servo import Failed, QpServo, Solved
 from daemon.control.resolved_rate import resolved_rate
 from daemon.control.robot_model import RobotModel
@@ -109,10 +108,7 @@ def test_a_point_inside_two_opposed_grown_faces_is_a_failure_with_its_reason() -
     assert parse_reason(result.reason) == (result.reason, None)  # a word of the vocabulary
 
     # Through the law: a zero command, the reason appended and kept for the pipeline.
-    controller = LinkController(
-        config, OutputLimits.from_config(config, model).servo_limits,
-        OutputLimits.from_config(config, model).allowed_space, model,
-    )  # fmt: skip
+    controller = control_law(config, model)
     controller.anchor(pose)
     reasons: list[str] = []
     frame = ScriptedInputs(config, lambda t: None, at_rest).read(0.0)
@@ -142,8 +138,7 @@ def test_an_arm_point_frame_not_in_the_model_names_the_key_the_value_and_the_fra
     with pytest.raises(ValueError, match=r"control\.qp\.arm_points\[1\]\.frame = 'elbow'.*forearm_link"):
         _servo(config, RobotModel("gen3"))
     with pytest.raises(ValueError, match="needs the robot model"):
-        LinkController(config, OutputLimits.from_config(config, RobotModel("gen3")).servo_limits,
-                       OutputLimits.from_config(config, RobotModel("gen3")).allowed_space)  # fmt: skip
+        control_law(config, None)
 
 
 @pytest.mark.parametrize("name", ["gen3", "jaco2"])

@@ -33,7 +33,9 @@ from common.arrays import FloatArray
 from common.rotations import RigidPose
 from common.vocabulary import ControlMode
 from daemon.config.models import Config
+from daemon.control.link_controller import LinkController
 from daemon.control.robot_model import RobotModel
+from daemon.limit.output_limiter import OutputLimits
 from daemon.pipeline import ControlPipeline
 from daemon.runtime import robot_description
 from daemon.sense.input_frame import InputFrame, InputReader, LiveInputs
@@ -338,6 +340,12 @@ def scripted_pipeline(
     model = RobotModel(config.robot.model)
     recorder = RobotTap(FakeRobot(robot_description(config, model), lag_s=lag_s, latency_s=latency_s))
     return ControlPipeline(config, model, inputs, recorder), recorder
+
+
+def control_law(config: Config, model: RobotModel | None) -> LinkController:
+    """The control law the pipeline builds for ``config`` and ``model``, alone (one ``OutputLimits``)."""
+    limits = OutputLimits.from_config(config, model if model is not None else RobotModel(config.robot.model))
+    return LinkController(config, limits.servo_limits, limits.allowed_space, model)
 
 
 def arm(pipeline: ControlPipeline, now_s: float) -> StateMessage:
