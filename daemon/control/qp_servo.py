@@ -54,7 +54,6 @@ from daemon.control.keep_out_view import KeepOutView, place_keep_out, placed_fix
 from daemon.control.resolved_rate import ServoLimits, damped_least_squares, limit_scale, pose_error_twist
 from daemon.control.robot_model import RobotModel
 
-_INFINITY = INFINITY  # ProxQP's "no bound"
 _ACTIVE_TOLERANCE = 1e-7  # a bound or row met within this is reported active [rad/s, m/s]
 _INFEASIBLE_RESIDUAL = 1e-6  # a capped solve still this far outside its constraints is infeasible
 _FEASIBLE_RESIDUAL = 1e-9  # ... and one this close to them, with a dual residual under
@@ -375,7 +374,7 @@ class QpServo:
         cap: FloatArray,
     ) -> Solved | Failed:
         solver = self._solver
-        row_high = np.full(row_low.shape, _INFINITY)
+        row_high = np.full(row_low.shape, INFINITY)
         has_rows = rows.shape[0] > 0
         started = time.perf_counter()
         if self._initialised:
