@@ -5,8 +5,10 @@
 #
 # System packages: none for the loopback backend. The test suite uses systemd-analyze (Debian: systemd)
 # to verify scripts/bodylink.service and skips that one test, saying so, where it is absent; .ci/run
-# installs it. The SpaceMouse tests feed report bytes through pyspacemouse's parser and need no HID
-# library. Real hardware needs:
+# installs it. The viewer's end-to-end tests drive Debian's chromium (apt-get install chromium) through
+# playwright and skip, saying so, where /usr/bin/chromium is absent; .ci/run installs it. The
+# SpaceMouse tests feed report bytes through pyspacemouse's parser and need no HID library.
+# Real hardware needs:
 #   libhidapi-hidraw0   (Debian/Ubuntu: apt-get install libhidapi-hidraw0) for a SpaceMouse
 #   kortex_api          Kinova's wheel, not on the public index (README, "Lab set-up") for a Gen3
 
