@@ -10,6 +10,7 @@ from adapters.base import AdapterInitError, JoystickSample, PoseSample
 from adapters.loopback.config import SimulatedBodyConfig, SimulatedJoystickConfig
 from adapters.registry import AdapterContext
 from apps.participant.operator import SimulatedOperator
+from apps.participant.traits import installed_traits
 
 
 class SimulatedBodySource:
@@ -57,7 +58,10 @@ def _operator(context: AdapterContext) -> SimulatedOperator:
 
     def make() -> SimulatedOperator:
         operator = SimulatedOperator(
-            config.simulated_operator, config.inputs.joystick_mapping, context.submit_command
+            config.simulated_operator,
+            config.inputs.joystick_mapping,
+            context.submit_command,
+            installed_traits(),  # a campaign's participant; the defaults otherwise
         )
         observe_state(operator.observe)
         return operator

@@ -18,7 +18,10 @@ link, target), with a visuomotor delay. What it does:
   :meth:`SimulatedOperator.observe_session`) it is told when to arm, as the experimenter would tell
   a participant: ``arm_after_s`` after the familiarisation or a trial begins, and again after any
   stop within them. In the familiarisation it reaches for practice points near where it started,
-  presses ``gain`` through every gain of the list and on to its choice (seeded), then ``keep``s it.
+  presses ``gain`` through every gain of the list and on to its choice (seeded), then ``keep``s it;
+- its traits (:class:`~apps.participant.traits.ParticipantTraits`, the defaults unless a campaign
+  installs others) set how much of a dual-mode reach it does with the body before the joystick, and
+  how it learns from one trial of a mode to the next (the trial's rank in its name, "Body 2").
 
 Speeds are bounded, movements are smoothed (first order), and the whole run is deterministic for a
 seed. The operator's own dynamics advance on a fixed 5 ms step, independent of the loop rate: at each
@@ -40,6 +43,7 @@ from adapters.base import JoystickSample, PoseSample
 from adapters.joystick_mapping import JoystickMappingConfig, axes_matrix
 from adapters.loopback.config import SimulatedOperatorConfig
 from apps.participant.thorax import Floats3, Floats4, Stance, Sway, ThoraxKinematics
+from apps.participant.traits import DEFAULT_TRAITS, ParticipantTraits, trial_rank
 from protocol.session import SessionMessage
 from protocol.state import StateMessage
 
@@ -100,6 +104,7 @@ class SimulatedOperator:
         joystick_mapping: the daemon's joystick mapping, which the participant has learned.
         submit_command: the daemon's command queue entry (``submit(name, argument, origin)``);
             None: the participant never arms.
+        traits: the dual-mode preference and the learning across trials (defaults: neither).
     """
 
     def __init__(
@@ -107,8 +112,16 @@ class SimulatedOperator:
         config: SimulatedOperatorConfig,
         joystick_mapping: JoystickMappingConfig,
         submit_command: Callable[..., object] | None = None,
+        traits: ParticipantTraits = DEFAULT_TRAITS,
     ) -> None:
         self.config = config
+        self.traits = traits
+        # What the traits make of the trial under way (its rank in its mode); all 1.0 by default,
+        # and a product by 1.0 is exact: the default participant is the same bit for bit.
+        self._reaction_scale = 1.0
+        self._body_gain_scale = 1.0
+        self._body_share = 1.0
+        self._dual_goal: Floats3 | None = None
         self._submit_command = submit_command
         self._next_arm_request_s: float | None = None
         self._has_been_armed = False
@@ -149,6 +162,10 @@ class SimulatedOperator:
         )
         if entered:
             self._practice = None
+            rank = trial_rank(message.trial_name) if message.phase == "trial" else 1
+            self._reaction_scale = self.traits.reaction_scale(rank)
+            self._body_gain_scale = self.traits.body_gain_scale(rank)
+            self._body_share = self.traits.body_share(rank)
             delay_s = self.config.arm_after_s
             active = message.phase in ("familiarisation", "trial")
             self._next_arm_request_s = message.t + delay_s if active and delay_s is not None else None
@@ -290,8 +307,9 @@ class SimulatedOperator:
             if index != self._target_index:
                 self._target_index = index
                 low, high = self.config.reaction_time_s
-                self._react_at_s = t_s + float(self._rng.uniform(low, high))
+                self._react_at_s = t_s + float(self._rng.uniform(low, high)) * self._reaction_scale
                 self._settled_since_s = None
+                self._dual_goal = None
             if t_s >= self._react_at_s:
                 desired = state.desired_position_in_world
                 error = (position[0] - desired[0], position[1] - desired[1], position[2] - desired[2])
@@ -326,8 +344,12 @@ class SimulatedOperator:
         if mode in ("body", "dual") and self._thorax is not None:
             # Dual mode: the participants turned but did not step; the joystick did the depth.
             step_weight = 0.3 if mode == "body" else 0.0
-            gain = self.config.body_gain_per_s * (1.0 if self._settled_since_s is None else 0.5)
-            tip_velocity = (error[0] * gain, error[1] * gain, error[2] * gain)
+            gain = self.config.body_gain_per_s * self._body_gain_scale
+            gain *= 1.0 if self._settled_since_s is None else 0.5
+            body_error = error
+            if mode == "dual" and self._body_share < 1.0:
+                body_error = self._dual_body_error(state.desired_position_in_world, error)
+            tip_velocity = (body_error[0] * gain, body_error[1] * gain, body_error[2] * gain)
             rate = self._body_rate(self._thorax, state.link_in_body, tip_velocity, step_weight)
             posture_rate = self._posture_rate
             moving = max(abs(posture_rate[0]), abs(posture_rate[1]), abs(posture_rate[2])) > SETTLED_RATE
@@ -344,6 +366,18 @@ class SimulatedOperator:
                 _clip(a * push[0] + b * push[1] + c * push[2], 1.0) for a, b, c in self._world_to_device
             )
         return rate, deflection
+
+    def _dual_body_error(self, desired: Floats3, error: Floats3) -> Floats3:
+        """The error [m] the body corrects in dual mode with a body share under 1: first toward the
+        share of the reach (the goal fixed when it reacted), then the share of what is left."""
+        share = self._body_share
+        if self._settled_since_s is not None:
+            return error[0] * share, error[1] * share, error[2] * share
+        goal = self._dual_goal
+        if goal is None:
+            goal = desired[0] + share * error[0], desired[1] + share * error[1], desired[2] + share * error[2]
+            self._dual_goal = goal
+        return goal[0] - desired[0], goal[1] - desired[1], goal[2] - desired[2]
 
     def _body_rate(
         self, thorax: ThoraxKinematics, link_in_body: Floats3, tip_velocity: Floats3, step_weight: float
