@@ -99,6 +99,9 @@ def _parser() -> argparse.ArgumentParser:
 
     add_calibrate_parser(commands)
     add_parsers(commands)
+    from apps.view.cli import add_parser as add_view_parser
+
+    add_view_parser(commands)
     return parser
 
 
@@ -287,6 +290,10 @@ def main(argv: list[str] | None = None, restore_signals: bool = True) -> int:
     args = _parser().parse_args(argv)
     if args.command == "record-info":
         return _record_info(args)
+    if args.command == "view":  # loads its own config (live), or the recording's
+        from apps.view.cli import run as run_view
+
+        return run_view(args)
     if args.command == "replay":  # the recording holds its own configuration
         from daemon.replay.cli import run as run_replay
 
