@@ -99,6 +99,11 @@ def _parser() -> argparse.ArgumentParser:
 
     add_calibrate_parser(commands)
     add_parsers(commands)
+    from apps.analysis.cli import add_parsers as add_analysis_parsers
+    from apps.campaign.cli import add_parsers as add_campaign_parsers
+
+    add_analysis_parsers(commands)
+    add_campaign_parsers(commands)
     from apps.view.cli import add_parser as add_view_parser
 
     add_view_parser(commands)
@@ -290,6 +295,11 @@ def main(argv: list[str] | None = None, restore_signals: bool = True) -> int:
     args = _parser().parse_args(argv)
     if args.command == "record-info":
         return _record_info(args)
+    if args.command in ("analyze", "campaign"):  # recordings in, results out: no daemon config
+        from apps.analysis.cli import run as run_analysis
+        from apps.campaign.cli import run as run_campaign
+
+        return run_analysis(args) if args.command == "analyze" else run_campaign(args)
     if args.command == "view":  # loads its own config (live), or the recording's
         from apps.view.cli import run as run_view
 

@@ -1,0 +1,1 @@
+"""``bodylink analyze``: the paper's metrics, statistics, figures and report, from recordings only."""

@@ -1,0 +1,128 @@
+"""``bodylink analyze``: recordings in, the paper's results section out.
+
+The recordings are read in parallel, one per process (``jobs``, by default every core), the largest
+first, with a progress bar; then the metrics, the statistics, the CSV files, the figures and the
+report are made from the per-target arrays in this process.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from apps.analysis import figures
+from apps.analysis.questionnaire import Answers, read_questionnaires
+from apps.analysis.recording import FileRead, read_file
+from apps.analysis.report import write_report
+from apps.analysis.sources import ParticipantData, expand, merge
+from apps.analysis.statistics import TestResult, paper_tests, write_tests
+from apps.analysis.tables import (
+    TargetRow,
+    curve_bands,
+    target_rows,
+    write_curves,
+    write_targets,
+    write_trials,
+)
+
+
+@dataclass(slots=True)
+class Analysis:
+    """What one analysis made and how long its parts took.
+
+    Attributes:
+        participants, rows, tests: the participants read, their targets' metrics, the tests.
+        files: every file written.
+        read_s: reading the recordings (wall time) [s]; compute_s: the rest [s].
+        states: state messages in the recordings.
+    """
+
+    participants: list[ParticipantData]
+    rows: list[TargetRow]
+    tests: list[TestResult]
+    files: list[Path] = field(default_factory=list)
+    read_s: float = 0.0
+    compute_s: float = 0.0
+    states: int = 0
+
+
+def read_all(
+    paths: Sequence[str], jobs: int | None = None, progress: bool = True
+) -> tuple[list[ParticipantData], int]:
+    """The participants of ``paths`` (session folders or recordings), the recordings read on
+    ``jobs`` processes (None: every core); and the count of state messages read.
+
+    Raises:
+        RecordingReadError: a path or recording that cannot be read (named).
+    """
+    sources = expand(list(paths))
+    files = [recording for source in sources for recording in source.recordings]
+    order = sorted(range(len(files)), key=lambda k: -files[k].stat().st_size)  # the largest first
+    workers = min(jobs or os.cpu_count() or 1, len(files))
+    reads: dict[int, FileRead] = {}
+    bar = tqdm(total=len(files), desc="reading recordings", unit="file", disable=not progress)
+    if workers <= 1:
+        for k in order:
+            reads[k] = read_file(files[k])
+            bar.update()
+    else:
+        # spawn: a clean interpreter per worker (the parent may hold threads: tqdm's, a daemon's).
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for k, read in zip(order, pool.imap(read_file, [files[k] for k in order]), strict=True):
+                reads[k] = read
+                bar.update()
+    bar.close()
+    participants, k = [], 0
+    for source in sources:
+        participants.append(merge(source, [reads[k + n] for n in range(len(source.recordings))]))
+        k += len(source.recordings)
+    return participants, sum(read.states for read in reads.values())
+
+
+def analyze(
+    paths: Sequence[str],
+    out: str | Path,
+    questionnaire_file: str | Path | None = None,
+    jobs: int | None = None,
+    progress: bool = True,
+    simulated_participants: bool = False,
+) -> Analysis:
+    """Read ``paths``, compute every metric and test, and write the CSV files, figures and report
+    into ``out`` (created if needed).
+
+    Raises:
+        RecordingReadError, QuestionnaireError: an input that cannot be read (named, with the line).
+    """
+    answers: list[Answers] = [] if questionnaire_file is None else read_questionnaires(questionnaire_file)
+    started = time.perf_counter()
+    participants, states = read_all(paths, jobs, progress)
+    read_s = time.perf_counter() - started
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = target_rows(participants)
+    tests = paper_tests(rows, answers)
+    bands = curve_bands([row for row in rows if row.mode == "dual"])
+    result = Analysis(participants, rows, tests, read_s=read_s, states=states)
+    result.files += [
+        write_targets(folder / "targets.csv", rows),
+        write_trials(folder / "trials.csv", rows),
+        write_curves(folder / "curves.csv", bands),
+        write_tests(folder / "tests.csv", tests),
+    ]
+    result.files += figures.completion_time_per_participant(rows, tests, folder)
+    result.files += figures.total_body_displacement(rows, tests, folder, rotation=False)
+    result.files += figures.total_body_displacement(rows, tests, folder, rotation=True)
+    result.files += figures.questionnaires(answers, tests, folder)
+    result.files += figures.control_distribution(bands, folder)
+    result.files += figures.completion_time_per_trial(rows, tests, folder)
+    result.files += figures.body_usage(rows, tests, folder)
+    report = write_report(folder / "report.md", rows, answers, tests, list(paths), simulated_participants)
+    result.files.append(report)
+    result.compute_s = time.perf_counter() - started - read_s
+    return result

@@ -1,0 +1,220 @@
+"""One recording read into typed per-target arrays: what the metrics need, and nothing else.
+
+The recording's ``bodylink/events`` give each target's t0 and tf (:mod:`apps.analysis.events`) and
+its ``bodylink/state`` messages, one per tick, give between them the body pose E_H in W
+(``body_pose_in_world``), the link x_{H->E*} (``link_in_body``) and the desired point x_{W->E*}
+(``desired_position_in_world``). Every metric of the paper needs these at t0 and tf only, except
+the control distribution of a dual-mode target, which is a curve over normalised time: for it the
+states at :data:`CURVE_POINTS` instants evenly spread over [t0, tf] are kept (the nearest tick to
+each). So of the ~200 states a second only a few per target are decoded (JSON): the rest are
+passed over as bytes, and reading a recording costs about what the ``mcap`` library's own iteration
+does.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+from mcap.reader import make_reader
+from numpy.typing import NDArray
+
+from apps.analysis.events import AttemptSpan, EventReader, TargetSpan
+from common.errors import BodylinkError
+
+STATE_TOPIC = "bodylink/state"
+EVENTS_TOPIC = "bodylink/events"
+CURVE_POINTS = 101  # normalised time 0, 0.01, ..., 1 for the control-distribution curves
+# An event's time and its tick's state time may differ in the last bits (rounded apart) [s].
+SAME_TICK_S = 1e-6
+_NAN3 = (float("nan"),) * 3
+_NAN4 = (float("nan"),) * 4
+
+
+class RecordingReadError(BodylinkError, ValueError):
+    """A recording the analysis cannot read (the message names the file and what to do)."""
+
+
+@dataclass(frozen=True, slots=True)
+class TargetSamples:
+    """The states of one validated target, at t0, tf and (dual mode) instants between.
+
+    Attributes:
+        index: the target's index in its trial (0-based).
+        t0_s, tf_s: its appearance and validation, daemon time [s].
+        t_s: the times of the samples kept, shape (n,), ``t_s[0] == t0_s`` and ``t_s[-1] == tf_s``.
+        body_position_in_world: E_H's origin in W [m], (n, 3); NaN where the state had no body pose.
+        body_quat_xyzw: E_H's orientation in W, (n, 4); NaN likewise.
+        link_in_body: x_{H->E*}, the link in E_H [m], (n, 3).
+        desired_in_world: x_{W->E*}, the desired point in W [m], (n, 3).
+        mode: the control mode of the states (the first one's).
+    """
+
+    index: int
+    t0_s: float
+    tf_s: float
+    t_s: NDArray[np.float64]
+    body_position_in_world: NDArray[np.float64]
+    body_quat_xyzw: NDArray[np.float64]
+    link_in_body: NDArray[np.float64]
+    desired_in_world: NDArray[np.float64]
+    mode: str
+
+
+@dataclass(slots=True)
+class AttemptRead:
+    """One attempt at a trial in one recording, with its targets' samples."""
+
+    trial_index: int
+    trial_name: str
+    mode: str
+    complete: bool
+    targets: list[TargetSamples] = field(default_factory=list)
+
+
+@dataclass(slots=True)
+class FileRead:
+    """What one recording holds for the analysis: its participant (None in a plain run) and attempts."""
+
+    path: str
+    participant: str | None
+    attempts: list[AttemptRead]
+    states: int
+
+
+@dataclass(slots=True)
+class _Window:
+    span: TargetSpan | None  # None while the target is shown and not yet validated
+    t0_s: float
+    attempt: AttemptRead
+    states: list[tuple[float, bytes]] = field(default_factory=list)
+
+    @property
+    def tf_s(self) -> float:
+        return np.inf if self.span is None else self.span.tf_s
+
+
+def _sample(
+    payload: bytes,
+) -> tuple[float, str, tuple[float, ...], tuple[float, ...], list[float], list[float]]:
+    state = json.loads(payload)
+    pose = state["body_pose_in_world"]
+    position = _NAN3 if pose is None else tuple(pose["position"])
+    quat = _NAN4 if pose is None else tuple(pose["quat_xyzw"])
+    return (
+        state["t"],
+        state["mode"],
+        position,
+        quat,
+        state["link_in_body"],
+        state["desired_position_in_world"],
+    )
+
+
+def _samples(span: TargetSpan, states: list[tuple[float, bytes]]) -> TargetSamples:
+    """Decode the states to keep of a target window (t0 <= t <= tf, in time order)."""
+    times = np.fromiter((t for t, _ in states), dtype=np.float64, count=len(states))
+    first = _sample(states[0][1])
+    picks = [0, len(states) - 1]
+    if first[1] == "dual":
+        wanted = span.t0_s + np.linspace(0.0, 1.0, CURVE_POINTS) * (span.tf_s - span.t0_s)
+        right = np.clip(np.searchsorted(times, wanted), 1, len(times) - 1)
+        nearer_left = (wanted - times[right - 1]) <= (times[right] - wanted)
+        picks = np.where(nearer_left, right - 1, right).tolist()
+    decoded = [first if pick == 0 else _sample(states[pick][1]) for pick in picks]
+    return TargetSamples(
+        index=span.index,
+        t0_s=span.t0_s,
+        tf_s=span.tf_s,
+        t_s=np.array([row[0] for row in decoded], dtype=np.float64),
+        body_position_in_world=np.array([row[2] for row in decoded], dtype=np.float64),
+        body_quat_xyzw=np.array([row[3] for row in decoded], dtype=np.float64),
+        link_in_body=np.array([row[4] for row in decoded], dtype=np.float64),
+        desired_in_world=np.array([row[5] for row in decoded], dtype=np.float64),
+        mode=first[1],
+    )
+
+
+def read_file(path: str | os.PathLike[str]) -> FileRead:
+    """Read one recording (a complete MCAP file) into its attempts and targets.
+
+    Raises:
+        RecordingReadError: the file is missing, not an MCAP file, or has no summary (a killed run:
+            ``bodylink record-info --repair`` makes it readable).
+    """
+    events = EventReader()
+    attempts: dict[int, AttemptRead] = {}  # id(AttemptSpan) -> its read
+    open_window: _Window | None = None
+    closing: list[_Window] = []  # validated, waiting for the states up to tf
+    states = 0
+
+    def attempt_of(span: AttemptSpan) -> AttemptRead:
+        read = attempts.get(id(span))
+        if read is None:
+            read = attempts[id(span)] = AttemptRead(span.trial_index, span.trial_name, span.mode, False)
+        return read
+
+    def finish(window: _Window) -> None:
+        if window.span is not None and window.states:
+            window.attempt.targets.append(_samples(window.span, window.states))
+
+    try:
+        with open(path, "rb") as stream:
+            messages = make_reader(stream).iter_messages(
+                topics=[STATE_TOPIC, EVENTS_TOPIC], log_time_order=False
+            )
+            for _, channel, message in messages:
+                if channel.topic == EVENTS_TOPIC:
+                    event = json.loads(message.data)
+                    t_s = event["t"]
+                    validated = events.take(event["kind"], event["detail"], t_s)
+                    if validated is not None and open_window is not None:
+                        open_window.span = validated
+                        closing.append(open_window)
+                        open_window = None
+                    current = events.current
+                    if (
+                        event["kind"] == "target"
+                        and current is not None
+                        and event["detail"].startswith("shown")
+                    ):
+                        open_window = _Window(None, t_s, attempt_of(current))
+                    elif current is None:
+                        open_window = None
+                    continue
+                states += 1
+                if open_window is None and not closing:
+                    continue  # outside every target: not even its time is read
+                t_s = _state_time(message.data)
+                while closing and t_s > closing[0].tf_s + SAME_TICK_S:
+                    finish(closing.pop(0))
+                for window in closing:
+                    window.states.append((t_s, message.data))
+                if open_window is not None and t_s >= open_window.t0_s - SAME_TICK_S:
+                    open_window.states.append((t_s, message.data))
+    except FileNotFoundError:
+        raise RecordingReadError(f"{path}: no such recording") from None
+    except Exception as error:  # mcap raises its own errors on damaged and summary-less files
+        raise RecordingReadError(
+            f"{path}: not a readable recording ({type(error).__name__}: {error}); a recording of a "
+            f"killed run has no summary: `bodylink record-info --repair {path}` makes it readable"
+        ) from error
+    for window in closing:
+        finish(window)
+    for span in events.attempts:
+        read = attempt_of(span)
+        read.complete = span.complete
+        if not read.mode and read.targets:  # a plain run's trial: its mode is the states'
+            read.mode = read.targets[0].mode
+            read.trial_name = f"{read.mode.capitalize()} 1"
+    return FileRead(str(path), events.participant, [attempt_of(span) for span in events.attempts], states)
+
+
+def _state_time(payload: bytes) -> float:
+    """The ``t`` of a state message without decoding the rest (the encoder writes it after the
+    schema version: ``{"schema_version":2,"t":12.345,...``)."""
+    start = payload.index(b'"t":') + 4
+    end = payload.index(b",", start)
+    return float(payload[start:end])

@@ -1,0 +1,1 @@
+"""``bodylink campaign``: simulated participants who differ, each a whole session, then the analysis."""
