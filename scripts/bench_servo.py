@@ -75,6 +75,7 @@ def run(ticks: int) -> dict[str, float]:
     dls_s: list[float] = []
     qp_s: list[float] = []
     iterations: list[int] = []
+    solved_by: list[str] = []
     failures: dict[str, int] = {}
     body_box_ticks = 0
     for k in range(ticks):
@@ -100,6 +101,7 @@ def run(ticks: int) -> dict[str, float]:
         if isinstance(result, Solved):
             command = result.joint_velocities_rad_s
             iterations.append(result.iterations)
+            solved_by.append(result.solved_by)
             body_box_ticks += any(name.startswith("body_box:") for name in result.active)
         else:
             failures[result.reason] = failures.get(result.reason, 0) + 1
@@ -112,9 +114,15 @@ def run(ticks: int) -> dict[str, float]:
         "dls_tick_us_p99": float(np.percentile(dls_us, 99)),
         "qp_tick_us_p50": float(np.percentile(qp_us, 50)),
         "qp_tick_us_p99": float(np.percentile(qp_us, 99)),
-        "qp_iterations_p99": float(np.percentile(iterations, 99)) if iterations else 0.0,
-        # Ticks where no constraint bound and the free minimiser was the answer (no solver call).
-        "qp_unconstrained_share": float(np.mean(np.array(iterations) == 0)) if iterations else 0.0,
+        # ProxQP's iterations on the ticks it solved.
+        "qp_iterations_p99": float(np.percentile([i for i in iterations if i], 99))
+        if any(iterations)
+        else 0.0,
+        # How each tick was solved: the free minimiser met every constraint (no solve), the
+        # certified active-set shortcut, or ProxQP.
+        "qp_unconstrained_share": solved_by.count("free") / ticks,
+        "qp_active_set_share": solved_by.count("active_set") / ticks,
+        "qp_proxqp_share": solved_by.count("proxqp") / ticks,
         # Ticks where the body box's row bound the solution.
         "qp_body_box_active_share": body_box_ticks / ticks,
     }

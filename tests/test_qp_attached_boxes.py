@@ -59,7 +59,8 @@ def _in_body(box_in_world: Box, body: RigidPose) -> Box:
 def _clearance(q: FloatArray, box_in_body: Box, body: RigidPose) -> float:
     """The smallest separation of a default arm point from ``box_in_body`` placed at ``body`` [m]."""
     separations = []
-    for (position, _), point in zip(GEN3.frame_points_and_jacobians(q, POINT_IDS), POINTS, strict=True):
+    positions, _ = GEN3.frame_points_and_jacobians(q, POINT_IDS)
+    for position, point in zip(positions, POINTS, strict=True):
         p = body.inverse().transform_point(position)
         grown_low, grown_high = box_in_body.min_m - point.radius_m, box_in_body.max_m + point.radius_m
         separations.append(max(np.max(grown_low - p), np.max(p - grown_high)))

@@ -50,11 +50,11 @@ def _arm_point_clearance(model: RobotModel, q: FloatArray, config: Config) -> fl
     """The smallest separation of any default arm point from any configured box [m]."""
     points = DEFAULT_ARM_POINTS[model.name]
     ids = tuple(model.frame_id(point.frame) for point in points)
-    positions = model.frame_points_and_jacobians(q, ids)
+    positions, _ = model.frame_points_and_jacobians(q, ids)
     boxes = [Box.from_config(box) for box in config.safety.keep_out_boxes_in_world]
     return min(
         _outside_by(position, box, point.radius_m)
-        for (position, _), point in zip(positions, points, strict=True)
+        for position, point in zip(positions, points, strict=True)
         for box in boxes
     )
 

@@ -259,23 +259,16 @@ def test_arm_points_reuse_the_effector_pass_only_at_the_same_joints(name: str) -
     poses = [start + rng.uniform(-0.3, 0.3, start.size) for _ in range(4)]
 
     def same_as_fresh(angles: np.ndarray) -> None:
-        for (position, jacobian), (expected_position, expected_jacobian) in zip(
-            model.frame_points_and_jacobians(angles, frames),
-            fresh.frame_points_and_jacobians(angles, frames),
-            strict=True,
-        ):
-            assert np.array_equal(position, expected_position) and np.array_equal(jacobian, expected_jacobian)
+        positions, jacobians = model.frame_points_and_jacobians(angles, frames)
+        expected_positions, expected_jacobians = fresh.frame_points_and_jacobians(angles, frames)
+        assert np.array_equal(positions, expected_positions) and np.array_equal(jacobians, expected_jacobians)
         for position, expected in zip(
             model.frame_positions(angles, frames), fresh.frame_positions(angles, frames), strict=True
         ):
             assert np.array_equal(position, expected)
-        assert all(
-            np.array_equal(position, with_jacobian[0])
-            for position, with_jacobian in zip(
-                fresh.frame_positions(angles, frames),
-                fresh.frame_points_and_jacobians(angles, frames),
-                strict=True,
-            )
+        assert np.array_equal(
+            np.array(fresh.frame_positions(angles, frames)),
+            fresh.frame_points_and_jacobians(angles, frames)[0],
         )
 
     model.effector_pose_and_jacobian(poses[0])

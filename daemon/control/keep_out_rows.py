@@ -1,9 +1,10 @@
 """The QP servo's keep-out rows: arm points against boxes fixed in W and boxes attached to the body.
 
 One row per (arm point, box) pair, in a fixed order (the fixed pairs, then the body pairs, each point
-by point), so that the solver's constraint count never changes and its warm start stays valid. A pair
-whose point is farther than ``activation_distance_m`` from the box grown by the point's radius is a
-free row (lower bound ``-inf``); a near one is a discrete velocity damper on the face the point is
+by point; all pairs computed together, with array operations), so that the solver's constraint count
+never changes and its warm start stays valid. A pair whose point is farther than
+``activation_distance_m`` from the box grown by the point's radius is a free row (lower bound ``-inf``);
+a near one is a discrete velocity damper on the face the point is
 outside of with the largest separation ``d`` [m], outward normal ``n`` in W:
 
     n . (J_p qdot) >= -gamma d / dt + n . v_face
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.arrays import FloatArray
+from common.arrays import FloatArray, IntArray
 from common.rotations import RigidPose
 from daemon.control.allowed_space import FACE_NAMES, Box
 
@@ -37,18 +38,8 @@ def _grown(
     return pairs, low, high
 
 
-def _nearest_faces(positions: FloatArray, low: FloatArray, high: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Per row of ``positions`` [m]: the face (FACE_NAMES index) of the largest separation and that
-    separation [m] (negative inside the grown box)."""
-    separations = np.empty((positions.shape[0], 6))
-    separations[:, 0::2] = low - positions  # x_min, y_min, z_min: outside below the low corner
-    separations[:, 1::2] = positions - high
-    # The largest separation is the one at the argmax (the same number): two reductions, no gather.
-    return separations.argmax(axis=1), separations.max(axis=1)
-
-
 class KeepOutRows:
-    """The rows of every (arm point, box) pair, fixed boxes first.
+    """The rows of every (arm point, box) pair, fixed boxes first, computed for all pairs at once.
 
     Args:
         frames: the arm points' frame names (for the row names).
@@ -68,95 +59,97 @@ class KeepOutRows:
         activation_distance_m: float,
         gamma: float,
     ) -> None:
-        self._fixed_pairs, self._fixed_low, self._fixed_high = _grown(fixed_boxes, radii_m)
-        self._body_pairs, self._body_low, self._body_high = _grown(body_boxes, radii_m)
-        # Each pair's row name per face (FACE_NAMES order), made once rather than every tick.
-        self._fixed_names = [
-            [f"keep_out:{box}:{frames[point]}:{face}" for face in FACE_NAMES]
-            for point, box in self._fixed_pairs
-        ]
-        self._body_names = [
-            [f"body_box:{box}:{frames[point]}:{face}" for face in FACE_NAMES]
-            for point, box in self._body_pairs
+        fixed_pairs, fixed_low, fixed_high = _grown(fixed_boxes, radii_m)
+        body_pairs, body_low, body_high = _grown(body_boxes, radii_m)
+        pairs = fixed_pairs + body_pairs
+        self.count = len(pairs)
+        self.has_body_boxes = bool(body_boxes)
+        self._fixed_count = len(fixed_pairs)
+        self._point_of_pair = np.array([point for point, _ in pairs], dtype=np.intp)
+        self._low = np.concatenate((fixed_low, body_low))
+        self._high = np.concatenate((fixed_high, body_high))
+        # Each pair's row name per face (FACE_NAMES order), made once: keep_out:<box>:<frame>:<face>
+        # for a fixed box, body_box:<box>:<frame>:<face> for a body box.
+        self._names = [
+            [f"{kind}:{box}:{frames[point]}:{face}" for face in FACE_NAMES]
+            for kind, group in (("keep_out", fixed_pairs), ("body_box", body_pairs))
+            for point, box in group
         ]
         self._activation_m = activation_distance_m
         self._gamma = gamma
-        self.count = len(self._fixed_pairs) + len(self._body_pairs)
-        self.has_body_boxes = bool(body_boxes)
 
     def rows(
         self,
-        points: list[tuple[FloatArray, FloatArray]],
-        joint_count: int,
+        positions_in_world: FloatArray,
+        jacobians_in_world: FloatArray,
         dt_s: float,
         body_pose_in_world: RigidPose | None,
         previous_body_pose_in_world: RigidPose | None,
         velocity_dt_s: float,
-    ) -> tuple[FloatArray, FloatArray, list[str]]:
-        """The rows ``n . J_p`` and their lower bounds [m/s], with their names (free rows: ``-inf``, "").
+    ) -> tuple[FloatArray, FloatArray, IntArray]:
+        """The rows ``n . J_p`` (count x n) and their lower bounds [m/s] (free rows: 0 and ``-INFINITY``),
+        with each row's face (a FACE_NAMES index; -1 for a free row: see :meth:`row_names`).
 
         Args:
-            points: each arm point's position in W [m] and 3 x n position Jacobian in W.
-            joint_count: n.
+            positions_in_world: the arm points' positions in W [m], P x 3.
+            jacobians_in_world: their 3 x n position Jacobians in W, P x 3 x n.
             dt_s: the tick [s] the damper closes ``gamma`` of the gap in (> 0).
             body_pose_in_world: T_{W -> E_H} this tick; needed when there are body boxes.
             previous_body_pose_in_world: T_{W -> E_H} the tick before (None: the box is still).
             velocity_dt_s: the time between the two body poses [s]; 0: the box is still.
         """
+        joint_count = jacobians_in_world.shape[2]
         rows = np.zeros((self.count, joint_count))
         row_low = np.full(self.count, -INFINITY)
-        names = [""] * self.count
-        if self._fixed_pairs:
-            positions = np.array([points[p][0] for p, _ in self._fixed_pairs])
-            faces, gaps = _nearest_faces(positions, self._fixed_low, self._fixed_high)
-            for k in np.flatnonzero(gaps <= self._activation_m).tolist():
-                point = self._fixed_pairs[k][0]
-                face = int(faces[k])
-                sign = 1.0 if face % 2 else -1.0  # a max face's outward normal is +axis, a min face's -axis
-                rows[k] = sign * points[point][1][face // 2]
-                row_low[k] = -self._gamma * float(gaps[k]) / dt_s
-                names[k] = self._fixed_names[k][face]
-        if self._body_pairs:
+        row_faces = np.full(self.count, -1, dtype=np.intp)
+        if not self.count:
+            return rows, row_low, row_faces
+        positions = positions_in_world[self._point_of_pair]  # each pair's point, in W
+        in_box_frame = positions.copy()  # ... and in its box's frame: W for a fixed box, E_H for a body box
+        fixed = self._fixed_count
+        if self.has_body_boxes:
             if body_pose_in_world is None:
                 raise ValueError("body boxes need the body pose")
-            self._body_rows(
-                points, dt_s, body_pose_in_world, previous_body_pose_in_world, velocity_dt_s,
-                rows, row_low, names,
-            )  # fmt: skip
-        return rows, row_low, names
+            # p_B = R^T (p_W - t), row by row.
+            in_box_frame[fixed:] = (
+                positions[fixed:] - body_pose_in_world.position
+            ) @ body_pose_in_world.rotation
+        separations = np.empty((self.count, 6))
+        separations[:, 0::2] = self._low - in_box_frame  # x_min, y_min, z_min: outside below the low corner
+        separations[:, 1::2] = in_box_frame - self._high
+        faces = separations.argmax(axis=1)
+        gaps = separations.max(axis=1)  # the largest separation: the same number as at the argmax
+        near = np.flatnonzero(gaps <= self._activation_m)
+        if not near.size:
+            return rows, row_low, row_faces
+        near_faces = faces[near]
+        axes = near_faces // 2
+        signs = np.where(
+            near_faces % 2, 1.0, -1.0
+        )  # a max face's outward normal is +axis, a min face's -axis
+        # The outward normals in W: +-e_k for a fixed box, +-R e_k (R's column k) for a body box.
+        normals = np.zeros((near.size, 3))
+        normals[np.arange(near.size), axes] = signs
+        bounds = -self._gamma * gaps[near] / dt_s
+        on_body = near >= fixed
+        if on_body.any():
+            assert body_pose_in_world is not None  # checked above
+            body = np.flatnonzero(on_body)
+            normals[body] = signs[body, None] * body_pose_in_world.rotation[:, axes[body]].T
+            previous = previous_body_pose_in_world
+            if previous is not None and velocity_dt_s > 0.0:  # else: no time since it, the box is still
+                # The body-fixed points where the arm points are, from where the previous pose had
+                # them: the velocity of the box's surface there [m/s].
+                in_body = in_box_frame[near[body]]
+                was_at = in_body @ previous.rotation.T + previous.position
+                face_velocities = (positions[near[body]] - was_at) / velocity_dt_s
+                bounds[body] += np.einsum("ij,ij->i", normals[body], face_velocities)
+        rows[near] = np.einsum("ij,ijk->ik", normals, jacobians_in_world[self._point_of_pair[near]])
+        row_low[near] = bounds
+        row_faces[near] = near_faces
+        return rows, row_low, row_faces
 
-    def _body_rows(
-        self,
-        points: list[tuple[FloatArray, FloatArray]],
-        dt_s: float,
-        pose: RigidPose,
-        previous: RigidPose | None,
-        velocity_dt_s: float,
-        rows: FloatArray,
-        row_low: FloatArray,
-        names: list[str],
-    ) -> None:
-        offset = len(self._fixed_pairs)
-        rotation, origin = pose.rotation, pose.position
-        positions_in_world = np.array([points[p][0] for p, _ in self._body_pairs])
-        # p_B = R^T (p_W - t), row by row.
-        positions_in_body = (positions_in_world - origin) @ rotation
-        faces, gaps = _nearest_faces(positions_in_body, self._body_low, self._body_high)
-        near = np.flatnonzero(gaps <= self._activation_m).tolist()
-        face_velocities = None  # no previous pose, or no time since it: the box is still
-        if near and previous is not None and velocity_dt_s > 0.0:
-            # The body-fixed points where the arm points are, from where the previous pose had them:
-            # the velocity of the box's surface there [m/s].
-            was_at = positions_in_body @ previous.rotation.T + previous.position
-            face_velocities = (positions_in_world - was_at) / velocity_dt_s
-        for k in near:
-            point = self._body_pairs[k][0]
-            face = int(faces[k])
-            sign = 1.0 if face % 2 else -1.0
-            normal_in_world = sign * rotation[:, face // 2]
-            bound = -self._gamma * float(gaps[k]) / dt_s
-            if face_velocities is not None:
-                bound += float(normal_in_world @ face_velocities[k])
-            rows[offset + k] = normal_in_world @ points[point][1]
-            row_low[offset + k] = bound
-            names[offset + k] = self._body_names[k][face]
+    def row_names(self, row_faces: IntArray) -> list[str]:
+        """The rows' names (``keep_out:<box>:<frame>:<face>``, ``body_box:...``; "" for a free row),
+        from the faces :meth:`rows` gave: made when asked (tests, benchmarks), not every tick."""
+        return [self._names[k][face] if face >= 0 else "" for k, face in enumerate(row_faces.tolist())]

@@ -29,7 +29,10 @@ E_H, placed at each tick's body pose, their own motion added to the row: :mod:`k
 body boxes and no body pose this tick, the last one seen since the arm places them; with none seen,
 the step is :class:`Failed` (``body_box_unplaced``): the arm does not move near a person it cannot place.
 
-ProxQP (dense, box constraints) solves it, warm-started from the previous tick, with an iteration cap
+Most ticks need no solver. When the objective's free minimiser meets every bound and row, it is the
+solution; when it does not, a few steps of an active-set method from the last tick's active set
+(:mod:`active_set`) give the exact solution whenever the KKT conditions certify it. Only what those
+leave is ProxQP's (dense, box constraints), warm-started from its previous solve, with an iteration cap
 on both its loops and a time cap checked after the solve (ProxQP has no clock of its own); the result
 is :class:`Solved` or :class:`Failed` with a reason word, never an exception.
 """
@@ -43,11 +46,12 @@ from typing import NamedTuple
 import numpy as np
 from proxsuite import proxqp  # type: ignore[import-untyped]
 
-from common.arrays import FloatArray
+from common.arrays import FloatArray, IntArray
 from common.linalg import solve_vector
 from common.reasons import LimitReason
 from common.rotations import Mat3, RigidPose, Vec3
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
+from daemon.control.active_set import PRIMAL_TOLERANCE, solve_active_set
 from daemon.control.allowed_space import Box
 from daemon.control.keep_out_rows import INFINITY, KeepOutRows
 from daemon.control.keep_out_view import KeepOutView, place_keep_out, placed_fixed_boxes
@@ -94,22 +98,26 @@ class _Bounds(NamedTuple):
     cap: FloatArray
     rows: FloatArray
     row_low: FloatArray
-    names: list[str]
+    row_faces: IntArray
+    keep_out: KeepOutRows
 
 
 @dataclass(frozen=True)
 class Solved:
     """Attributes:
     joint_velocities_rad_s: the command [rad/s].
-    iterations: the solver's iterations (0: the free minimiser met every constraint, no solve).
+    iterations: ProxQP's iterations (0: no ProxQP solve).
     scale: the factor the twist was scaled by under the speed caps, in (0, 1].
     bounds: what :attr:`active` is judged against (the solve's bounds and rows); None: nothing bound.
+    solved_by: ``free`` (the free minimiser met every constraint), ``active_set`` (the certified
+        shortcut of :mod:`active_set`) or ``proxqp``.
     """
 
     joint_velocities_rad_s: FloatArray
     iterations: int
     scale: float
     bounds: _Bounds | None = None
+    solved_by: str = "free"
 
     @property
     def active(self) -> tuple[str, ...]:
@@ -119,7 +127,7 @@ class Solved:
         asked (tests, benchmarks), not every tick."""
         if self.bounds is None:
             return ()
-        return _active(self.joint_velocities_rad_s, *self.bounds)
+        return _active(self.joint_velocities_rad_s, self.bounds)
 
 
 class Failed(NamedTuple):
@@ -200,6 +208,8 @@ class QpServo:
         self._damped_identity = (settings.damping**2 + settings.posture_weight) * np.eye(n)
         self._solver = self._new_solver()
         self._initialised = False
+        # The constraints met at the last tick's solution (active_set's numbering): the next guess.
+        self._active_guess: tuple[int, ...] = ()
 
     @classmethod
     def from_config(
@@ -256,6 +266,7 @@ class QpServo:
         """Forget the warm start and the body poses (at an arm: both belong to the motion before, and
         the person may have moved since)."""
         self._restart_solver()
+        self._active_guess = ()
         self._body_pose_in_world = None
         self._previous_body_pose_in_world = None
 
@@ -314,7 +325,7 @@ class QpServo:
         low = np.minimum(np.maximum(previous_command_rad_s - step, safe_low), safe_high)
         high = np.minimum(np.maximum(previous_command_rad_s + step, safe_low), safe_high)
 
-        rows, row_low, names = self._box_rows(joint_positions_rad, dt, previous_body, max(dt_s, 0.0))
+        rows, row_low, row_faces = self._box_rows(joint_positions_rad, dt, previous_body, max(dt_s, 0.0))
         if rows.shape[0]:
             nearest = np.minimum(np.maximum(previous_command_rad_s, low), high)
             if np.any(rows @ nearest < row_low - _ACTIVE_TOLERANCE):
@@ -334,10 +345,21 @@ class QpServo:
             and bool(np.all(free <= high))
             and (not rows.shape[0] or bool(np.all(rows @ free >= row_low)))
         ):
+            self._active_guess = ()
             return Solved(free, 0, scale)
-        return self._solve(
-            hessian, gradient, rows, row_low, low, high, names, scale, safe_low, safe_high, cap
-        )
+        bounds = _Bounds(low, high, safe_low, safe_high, cap, rows, row_low, row_faces, self._keep_out)
+        shortcut = solve_active_set(hessian, gradient, low, high, rows, row_low, self._active_guess, free)
+        if shortcut is not None:
+            self._active_guess = shortcut.active
+            return Solved(shortcut.x, 0, scale, bounds, "active_set")
+        solved = self._solve(hessian, gradient, bounds, scale)
+        if isinstance(solved, Solved):
+            x = solved.joint_velocities_rad_s
+            tight = np.concatenate((low - x, x - high, row_low - rows @ x)) > -PRIMAL_TOLERANCE
+            self._active_guess = tuple(np.flatnonzero(tight).tolist())
+        else:
+            self._active_guess = ()
+        return solved
 
     def _box_rows(
         self,
@@ -345,14 +367,14 @@ class QpServo:
         dt_s: float,
         previous_body_pose_in_world: RigidPose | None,
         velocity_dt_s: float,
-    ) -> tuple[FloatArray, FloatArray, list[str]]:
-        """The keep-out rows ``n . J_p`` and their lower bounds (free rows where far)."""
+    ) -> tuple[FloatArray, FloatArray, IntArray]:
+        """The keep-out rows ``n . J_p``, their lower bounds (free rows where far) and their faces."""
         if not self._keep_out.count:
-            return np.zeros((0, self._n)), np.zeros(0), []
-        points = self._model.frame_points_and_jacobians(joint_positions_rad, self._frame_ids)
+            return np.zeros((0, self._n)), np.zeros(0), np.zeros(0, dtype=np.intp)
+        positions, jacobians = self._model.frame_points_and_jacobians(joint_positions_rad, self._frame_ids)
         return self._keep_out.rows(
-            points,
-            self._n,
+            positions,
+            jacobians,
             dt_s,
             self._body_pose_in_world,
             previous_body_pose_in_world,
@@ -360,20 +382,10 @@ class QpServo:
         )
 
     def _solve(
-        self,
-        hessian: FloatArray,
-        gradient: FloatArray,
-        rows: FloatArray,
-        row_low: FloatArray,
-        low: FloatArray,
-        high: FloatArray,
-        names: list[str],
-        scale: float,
-        safe_low: FloatArray,
-        safe_high: FloatArray,
-        cap: FloatArray,
+        self, hessian: FloatArray, gradient: FloatArray, bounds: _Bounds, scale: float
     ) -> Solved | Failed:
         solver = self._solver
+        low, high, rows, row_low = bounds.low, bounds.high, bounds.rows, bounds.row_low
         row_high = np.full(row_low.shape, INFINITY)
         has_rows = rows.shape[0] > 0
         started = time.perf_counter()
@@ -415,22 +427,12 @@ class QpServo:
         if not np.isfinite(velocities).all():
             self._restart_solver()
             return Failed(LimitReason.QP_FAILED)
-        bounds = _Bounds(low, high, safe_low, safe_high, cap, rows, row_low, names)
-        return Solved(velocities, int(result.info.iter), scale, bounds)
+        return Solved(velocities, int(result.info.iter), scale, bounds, "proxqp")
 
 
-def _active(
-    velocities: FloatArray,
-    low: FloatArray,
-    high: FloatArray,
-    safe_low: FloatArray,
-    safe_high: FloatArray,
-    cap: FloatArray,
-    rows: FloatArray,
-    row_low: FloatArray,
-    names: list[str],
-) -> tuple[str, ...]:
+def _active(velocities: FloatArray, bounds: _Bounds) -> tuple[str, ...]:
     """The constraints met at ``velocities``, named after what set each bound."""
+    low, high, safe_low, safe_high, cap, rows, row_low = bounds[:7]
     active: list[str] = []
     at_low = velocities <= low + _ACTIVE_TOLERANCE
     at_high = velocities >= high - _ACTIVE_TOLERANCE
@@ -445,5 +447,6 @@ def _active(
         active.append(f"{kind}:{j + 1}")
     if rows.shape[0]:
         slack = rows @ velocities - row_low
+        names = bounds.keep_out.row_names(bounds.row_faces)
         active.extend(names[k] for k in np.flatnonzero(slack <= _ACTIVE_TOLERANCE).tolist())
     return tuple(active)

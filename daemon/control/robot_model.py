@@ -196,25 +196,26 @@ class RobotModel:
 
     def frame_points_and_jacobians(
         self, joint_positions_rad: FloatArray, frame_ids: tuple[int, ...]
-    ) -> list[tuple[FloatArray, FloatArray]]:
-        """Position [m] and 3 x n linear Jacobian of each frame's origin, in W, from one kinematics pass.
+    ) -> tuple[FloatArray, FloatArray]:
+        """Positions [m] (P x 3) and 3 x n linear Jacobians (P x 3 x n) of the frames' origins, in W,
+        from one kinematics pass, in the order of ``frame_ids``.
 
-        The Jacobian maps joint velocities [rad/s] to the origin's linear velocity in W [m/s]: the
+        A Jacobian maps joint velocities [rad/s] to the origin's linear velocity in W [m/s]: the
         same world alignment as the first three rows of :meth:`effector_pose_and_jacobian`.
         """
         self._kinematics_at(joint_positions_rad)
+        positions = np.empty((len(frame_ids), 3))
+        jacobians = np.empty((len(frame_ids), 3, self.joint_count))
+        for k, frame_id in enumerate(frame_ids):
+            jacobians[k] = pin.getFrameJacobian(
+                self._model, self._data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+            )[:3]
+            positions[k] = self._placement_of(frame_id).translation
         base = self._base_in_world
-        points: list[tuple[FloatArray, FloatArray]] = []
-        for frame_id in frame_ids:
-            linear = np.array(
-                pin.getFrameJacobian(
-                    self._model, self._data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-                )[:3]
-            )
-            if base is not None:
-                linear = base.rotation @ linear
-            points.append((self._frame_position(frame_id), linear))
-        return points
+        if base is not None:
+            positions = positions @ base.rotation.T + base.position
+            jacobians = base.rotation @ jacobians
+        return positions, jacobians
 
     def frame_positions(
         self, joint_positions_rad: FloatArray, frame_ids: tuple[int, ...]
@@ -233,11 +234,16 @@ class RobotModel:
             pin.updateFramePlacements(self._model, self._data)
             self._jacobians_at = q.tobytes()
 
+    def _placement_of(self, frame_id: int) -> pin.SE3:
+        """A frame's placement in the base frame: a reference into ``_data``, updated in place by each
+        kinematics pass, so looked up once."""
+        placement = self._placements.get(frame_id)
+        if placement is None:
+            placement = self._placements[frame_id] = self._data.oMf[frame_id]
+        return placement
+
     def _frame_position(self, frame_id: int) -> FloatArray:
         """A frame's origin in W [m], from ``_data``'s last placements."""
-        placement = self._placements.get(frame_id)
-        if placement is None:  # a reference into _data, updated in place: looked up once
-            placement = self._placements[frame_id] = self._data.oMf[frame_id]
-        position = np.array(placement.translation, dtype=np.float64)
+        position = np.array(self._placement_of(frame_id).translation, dtype=np.float64)
         base = self._base_in_world
         return position if base is None else base.rotation @ position + base.position
