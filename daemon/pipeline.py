@@ -57,7 +57,7 @@ from daemon.decide.reports import ButtonPresses, ReportInbox
 from daemon.decide.supervisor import SafetySupervisor
 from daemon.limit.output_limiter import OutputLimits, limit_command, ramp_down
 from daemon.limit.stop_profile import time_to_zero_deadline_s
-from daemon.report.state_message import TickSummary, build_state, construct, vec3
+from daemon.report.state_message import KeepOutTally, TickSummary, build_state, construct, vec3
 from daemon.sense.input_frame import InputFrame, InputReader
 from daemon.stages import Control, Decision, Output, Sensed
 from daemon.task.task import FreeTeleoperation, Task, TaskView
@@ -127,6 +127,7 @@ class ControlPipeline:
         self._effector_position_shown = np.zeros(3)
         self.tick = 0
         self.display_errors = 0
+        self.keep_out_tally = KeepOutTally()
         self.task_errors = 0
         self.last_state: StateMessage | None = None
 
@@ -335,9 +336,11 @@ class ControlPipeline:
         summary = TickSummary(self.supervisor.status, tuple(reasons), stop_reason, output.condition_number)
         joints = sensed.feedback.positions_rad
         keep_out = self.control_law.keep_out_view(joints, sensed.frame.body_pose_in_world)
+        if keep_out is not None:
+            self.keep_out_tally.count(decision.status, output.reasons)
         state = build_state(
             now_s, self.tick, self.mode, summary, sensed.frame, link_output, self._effector_position_shown,
-            sensed.feedback.positions_rad, command, target, keep_out,
+            sensed.feedback.positions_rad, command, target, keep_out, self.keep_out_tally,
         )  # fmt: skip
         self.tick += 1
         self.last_state = state

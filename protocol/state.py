@@ -95,6 +95,13 @@ class KeepOutMessage(_Frozen):
 
     boxes: tuple[BoxMessage, ...] = Field(description="the boxes, fixed ones first")
     arm_points: tuple[ArmPointMessage, ...] = Field(description="the arm points and their radii")
+    armed_ticks: int = Field(0, ge=0, description="ticks the QP servo commanded the arm since the start")
+    limiter_keep_out_ticks: int = Field(
+        0,
+        ge=0,
+        description="of those, the ticks on which the output limiter's keep-out rule still changed the "
+        "QP's command (a keep_out:<box>:<face> reason): with the QP it should rarely act",
+    )
 
 
 class StateMessage(_Frozen):

@@ -88,6 +88,8 @@ def state_document(**overrides: Any) -> dict[str, Any]:
             "arm_points": [
                 {"frame": "end_effector_link", "position_in_world": [0.56, 0.001, 0.431], "radius_m": 0.05}
             ],
+            "armed_ticks": 1200,
+            "limiter_keep_out_ticks": 3,
         },
     }
     document.update(overrides)
@@ -120,6 +122,16 @@ def test_a_message_without_keep_out_still_decodes() -> None:
     document = state_document()
     del document["keep_out"]
     assert decode_state(json.dumps(document).encode()).keep_out is None
+
+
+def test_a_keep_out_without_its_tallies_still_decodes_with_zero_counts() -> None:
+    """The limiter's tallies were added to ``keep_out`` with defaults: earlier messages decode."""
+    document = state_document()
+    keep_out = document["keep_out"]
+    assert isinstance(keep_out, dict)
+    del keep_out["armed_ticks"], keep_out["limiter_keep_out_ticks"]
+    decoded = decode_state(json.dumps(document).encode()).keep_out
+    assert decoded is not None and (decoded.armed_ticks, decoded.limiter_keep_out_ticks) == (0, 0)
 
 
 def test_round_trip_keeps_every_float_exactly() -> None:

@@ -12,13 +12,14 @@ from hypothesis import strategies as st
 from kit.safety_helpers import ScriptedInputs, arm, at_rest, control_law, mode_config, scripted_pipeline
 
 from common.arrays import FloatArray
-from common.reasons import LimitReason, parse_reason
+from common.reasons import LimitReason, clamped_target, keep_out_face, parse_reason
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
 from daemon.control.allowed_space import Box
 from daemon.control.qp_servo import Failed, QpServo, Solved
 from daemon.control.resolved_rate import resolved_rate
 from daemon.control.robot_model import RobotModel
 from daemon.limit.output_limiter import OutputLimits
+from daemon.report.state_message import KeepOutTally
 
 TICK_S = 0.005
 # Generous in tests: the verdicts must not depend on how loaded the machine is.
@@ -208,3 +209,18 @@ def test_a_loopback_run_goes_around_a_box_across_its_path_and_reaches_the_target
     assert min(clearances) < 0.005  # the box was in the way: the effector went along its face
     final = pipeline.model.effector_pose(recorder.feedback[-1].positions_rad).position
     assert np.linalg.norm(final - target) < 0.01
+    # The state tallies how often the output limiter's keep-out rule still acted behind the QP: on
+    # every tick it names a keep_out:<box>:<face> reason, and on no other.
+    tally = states[-1].keep_out
+    assert tally is not None and tally.armed_ticks == len(states)
+    acted = sum(any(reason.startswith("keep_out:") for reason in s.reasons) for s in states)
+    assert tally.limiter_keep_out_ticks == acted
+
+
+def test_the_tally_counts_armed_ticks_and_those_the_limiters_keep_out_rule_changed() -> None:
+    tally = KeepOutTally()
+    tally.count("armed", (LimitReason.ACCELERATION_LIMITED,))
+    tally.count("armed", (keep_out_face(0, "x_min"), LimitReason.ACCELERATION_LIMITED))
+    tally.count("stopping", (keep_out_face(0, "x_min"),))  # not the QP's command: not counted
+    tally.count("armed", (clamped_target(keep_out_face(1, "z_max")),))  # the law's clamp, not the limiter
+    assert (tally.armed_ticks, tally.limiter_keep_out_ticks) == (3, 1)

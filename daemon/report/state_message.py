@@ -62,7 +62,7 @@ def _shown3(values: np.ndarray, reasons: list[str], name: str) -> tuple[float, f
     return (x, y, z)
 
 
-def _keep_out(view: KeepOutView, reasons: list[str]) -> KeepOutMessage:
+def _keep_out(view: KeepOutView, reasons: list[str], tally: KeepOutTally) -> KeepOutMessage:
     boxes = tuple(
         construct(
             BoxMessage,
@@ -83,7 +83,13 @@ def _keep_out(view: KeepOutView, reasons: list[str]) -> KeepOutMessage:
         )
         for point in view.arm_points
     )
-    return construct(KeepOutMessage, boxes=boxes, arm_points=points)
+    return construct(
+        KeepOutMessage,
+        boxes=boxes,
+        arm_points=points,
+        armed_ticks=tally.armed_ticks,
+        limiter_keep_out_ticks=tally.limiter_keep_out_ticks,
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +100,28 @@ class TickSummary:
     reasons: tuple[str, ...]
     stop_reason: str | None
     condition_number: float
+
+
+@dataclass(slots=True)
+class KeepOutTally:
+    """How often the output limiter's keep-out rule acted behind the QP servo, since the start.
+
+    Attributes:
+        armed_ticks: ticks the QP servo commanded the arm (status armed).
+        limiter_keep_out_ticks: of those, the ticks with a ``keep_out:<box>:<face>`` limit reason.
+    """
+
+    armed_ticks: int = 0
+    limiter_keep_out_ticks: int = 0
+
+    def count(self, status: Status, limit_reasons: tuple[str, ...]) -> None:
+        """Count one tick made for ``status`` with the limiter's ``limit_reasons``."""
+        if status != "armed":
+            return
+        self.armed_ticks += 1
+        prefix = f"{LimitReason.KEEP_OUT}:"
+        if any(reason.startswith(prefix) for reason in limit_reasons):
+            self.limiter_keep_out_ticks += 1
 
 
 def _sources(frame: InputFrame) -> SourcesMessage:
@@ -133,9 +161,10 @@ def build_state(
     command: np.ndarray,
     target: TargetMessage | None,
     keep_out: KeepOutView | None = None,
+    keep_out_tally: KeepOutTally | None = None,
 ) -> StateMessage:
     """The state message of one tick (every number was checked finite upstream; ``keep_out``: the QP
-    servo's boxes and arm points, None with the pseudo-inverse)."""
+    servo's boxes and arm points, None with the pseudo-inverse, with ``keep_out_tally``'s counts)."""
     body_sample = frame.body_sample
     body = None
     if body_sample is not None and frame.body_pose_in_world is not None:
@@ -174,5 +203,5 @@ def build_state(
         joint_positions=joints,
         joint_velocity_command=sent,
         target=target,
-        keep_out=None if keep_out is None else _keep_out(keep_out, reasons),
+        keep_out=None if keep_out is None else _keep_out(keep_out, reasons, keep_out_tally or KeepOutTally()),
     )
