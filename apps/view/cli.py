@@ -106,6 +106,7 @@ def open_live(config: Config, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT
                 view.say(f"no state from the daemon for {now_s - last_state_s[0]:.0f} s")
             return
         last_state_s[0] = now_s
+        panel.show_mode(state.mode)
         view.show(state, feed.session(), rate.add(state.t, state.seq), feed.counts().replaced)
 
     return Viewer(view, frame, [feed.close, view.close], panel)

@@ -63,6 +63,7 @@ class CommandPanel:
         self._send = send
         self._lock = threading.Lock()  # one command at a time, in the order clicked
         self.replies: list[str] = []
+        self._daemon_mode: str | None = None
         with gui.add_folder("Commands"):
             for label, name, colour in BUTTONS:
                 button = gui.add_button(label, color=colour)
@@ -70,6 +71,12 @@ class CommandPanel:
             self._mode = gui.add_dropdown("mode", MODES, initial_value=MODES[0])
             gui.add_button("switch mode").on_click(lambda _: self.command("mode", self._mode.value))
             self._reply = gui.add_markdown("no command sent yet")
+
+    def show_mode(self, mode: str) -> None:
+        """Set the mode list to the daemon's mode (when it changes: a choice in progress stays)."""
+        if mode != self._daemon_mode:
+            self._daemon_mode = mode
+            self._mode.value = mode
 
     def _on_click(self, name: str) -> Callable[[Any], object]:
         return lambda _: self.command(name, None)
