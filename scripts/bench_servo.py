@@ -74,6 +74,10 @@ def run(ticks: int) -> dict[str, float]:
     command = np.zeros(model.joint_count)
     dls_s: list[float] = []
     qp_s: list[float] = []
+    # The thread's CPU time too: on a shared machine the wall time's p99 is mostly the scheduler
+    # (another process preempting the tick), which the CPU time leaves out.
+    dls_cpu_s: list[float] = []
+    qp_cpu_s: list[float] = []
     iterations: list[int] = []
     solved_by: list[str] = []
     failures: dict[str, int] = {}
@@ -81,7 +85,7 @@ def run(ticks: int) -> dict[str, float]:
     for k in range(ticks):
         target = targets[k // TARGET_EVERY]
         body = _body_pose(start.position, k * TICK_S)
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.thread_time()
         pose, jacobian = model.effector_pose_and_jacobian(q)
         resolved_rate(
             pose,
@@ -94,10 +98,12 @@ def run(ticks: int) -> dict[str, float]:
             q,
         )
         dls_s.append(time.perf_counter() - started)
-        started = time.perf_counter()
+        dls_cpu_s.append(time.thread_time() - started_cpu)
+        started, started_cpu = time.perf_counter(), time.thread_time()
         pose, jacobian = model.effector_pose_and_jacobian(q)
         result = servo.step(pose, jacobian, target, start.rotation, q, command, TICK_S, body)
         qp_s.append(time.perf_counter() - started)
+        qp_cpu_s.append(time.thread_time() - started_cpu)
         if isinstance(result, Solved):
             command = result.joint_velocities_rad_s
             iterations.append(result.iterations)
@@ -108,12 +114,17 @@ def run(ticks: int) -> dict[str, float]:
             command = np.zeros(model.joint_count)
         q = q + command * TICK_S
     dls_us, qp_us = np.array(dls_s) * 1e6, np.array(qp_s) * 1e6
+    dls_cpu_us, qp_cpu_us = np.array(dls_cpu_s) * 1e6, np.array(qp_cpu_s) * 1e6
     figures = {
         "ticks": float(ticks),
         "dls_tick_us_p50": float(np.percentile(dls_us, 50)),
         "dls_tick_us_p99": float(np.percentile(dls_us, 99)),
         "qp_tick_us_p50": float(np.percentile(qp_us, 50)),
         "qp_tick_us_p99": float(np.percentile(qp_us, 99)),
+        "dls_cpu_us_p50": float(np.percentile(dls_cpu_us, 50)),
+        "dls_cpu_us_p99": float(np.percentile(dls_cpu_us, 99)),
+        "qp_cpu_us_p50": float(np.percentile(qp_cpu_us, 50)),
+        "qp_cpu_us_p99": float(np.percentile(qp_cpu_us, 99)),
         # ProxQP's iterations on the ticks it solved.
         "qp_iterations_p99": float(np.percentile([i for i in iterations if i], 99))
         if any(iterations)
@@ -129,6 +140,8 @@ def run(ticks: int) -> dict[str, float]:
     figures.update({f"qp_failures_{reason}": float(count) for reason, count in sorted(failures.items())})
     figures["p50_ratio"] = figures["qp_tick_us_p50"] / figures["dls_tick_us_p50"]
     figures["p99_ratio"] = figures["qp_tick_us_p99"] / figures["dls_tick_us_p99"]
+    figures["cpu_p50_ratio"] = figures["qp_cpu_us_p50"] / figures["dls_cpu_us_p50"]
+    figures["cpu_p99_ratio"] = figures["qp_cpu_us_p99"] / figures["dls_cpu_us_p99"]
     return {key: round(value, 2) for key, value in figures.items()}
 
 

@@ -98,6 +98,7 @@ def solve_active_set(
     row_low: FloatArray,
     guess: tuple[int, ...],
     free_minimiser: FloatArray,
+    free_violations: FloatArray | None = None,
 ) -> ActiveSetSolution | None:
     """The QP's solution from the active set ``guess`` (corrected at most ``MAX_STEPS - 1`` times),
     or None when no guess tried was certified (then the caller's solver decides).
@@ -109,9 +110,15 @@ def solve_active_set(
         rows, row_low: C (m x n) and c (m); a free row has a lower bound of -1e20 or below.
         guess: constraints believed active (numbered as in the docstring), e.g. the last tick's.
         free_minimiser: ``-H^-1 g``, already computed by the caller.
+        free_violations: by how much it breaks each constraint (numbered as above; <= 0: held), if the caller
+            has them.
     """
     n = hessian.shape[0]
-    violations = _violations(free_minimiser, low, high, rows, row_low)
+    violations = (
+        free_violations
+        if free_violations is not None
+        else _violations(free_minimiser, low, high, rows, row_low)
+    )
     worst = int(violations.argmax())
     if violations[worst] <= PRIMAL_TOLERANCE:  # the free minimiser breaks nothing: it is the solution
         return ActiveSetSolution(free_minimiser, (), 1)

@@ -119,22 +119,20 @@ class KeepOutRows:
         separations[:, 1::2] = in_box_frame - self._high
         faces = separations.argmax(axis=1)
         gaps = separations.max(axis=1)  # the largest separation: the same number as at the argmax
-        near = np.flatnonzero(gaps <= self._activation_m)
+        near = (gaps <= self._activation_m).nonzero()[0]
         if not near.size:
             return rows, row_low, row_faces
         near_faces = faces[near]
         axes = near_faces // 2
-        signs = np.where(
-            near_faces % 2, 1.0, -1.0
-        )  # a max face's outward normal is +axis, a min face's -axis
+        # A max face's outward normal is +axis, a min face's -axis.
+        signs = np.where(near_faces % 2, 1.0, -1.0)
         # The outward normals in W: +-e_k for a fixed box, +-R e_k (R's column k) for a body box.
         normals = np.zeros((near.size, 3))
         normals[np.arange(near.size), axes] = signs
         bounds = -self._gamma * gaps[near] / dt_s
-        on_body = near >= fixed
-        if on_body.any():
+        body = (near >= fixed).nonzero()[0]
+        if body.size:
             assert body_pose_in_world is not None  # checked above
-            body = np.flatnonzero(on_body)
             normals[body] = signs[body, None] * body_pose_in_world.rotation[:, axes[body]].T
             previous = previous_body_pose_in_world
             if previous is not None and velocity_dt_s > 0.0:  # else: no time since it, the box is still
@@ -144,7 +142,8 @@ class KeepOutRows:
                 was_at = in_body @ previous.rotation.T + previous.position
                 face_velocities = (positions[near[body]] - was_at) / velocity_dt_s
                 bounds[body] += np.einsum("ij,ij->i", normals[body], face_velocities)
-        rows[near] = np.einsum("ij,ijk->ik", normals, jacobians_in_world[self._point_of_pair[near]])
+        # n_k . J_k for each near pair k: a batch of 1 x 3 by 3 x n products.
+        rows[near] = (normals[:, None, :] @ jacobians_in_world[self._point_of_pair[near]])[:, 0, :]
         row_low[near] = bounds
         row_faces[near] = near_faces
         return rows, row_low, row_faces

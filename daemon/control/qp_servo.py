@@ -39,6 +39,7 @@ is :class:`Solved` or :class:`Failed` with a reason word, never an exception.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -328,27 +329,27 @@ class QpServo:
         rows, row_low, row_faces = self._box_rows(joint_positions_rad, dt, previous_body, max(dt_s, 0.0))
         if rows.shape[0]:
             nearest = np.minimum(np.maximum(previous_command_rad_s, low), high)
-            if np.any(rows @ nearest < row_low - _ACTIVE_TOLERANCE):
+            if (row_low - rows @ nearest).max() > _ACTIVE_TOLERANCE:
                 # The previous command already breaks a box row: the window may leave no feasible
                 # command, the safe range always does (0 is in it, and in every row of a point outside).
                 low, high = safe_low, safe_high
-        finite = np.isfinite(hessian).all() and np.isfinite(gradient).all() and np.isfinite(row_low).all()
-        if not (finite and np.isfinite(low).all() and np.isfinite(high).all()):
-            return Failed(LimitReason.QP_FAILED)
         # The usual tick: no constraint binds. The objective is strictly convex, so when its free
         # minimiser H^-1 (-g) (one 7 x 7 solve) meets every bound and row it is the QP's solution
-        # itself, and the solver is not needed; otherwise the solver decides.
+        # itself, and no solver is needed.
         free = solve_vector(hessian, -gradient)
-        if (
-            np.isfinite(free).all()
-            and bool(np.all(free >= low))
-            and bool(np.all(free <= high))
-            and (not rows.shape[0] or bool(np.all(rows @ free >= row_low)))
-        ):
+        # By how much it breaks each bound and row (active_set's numbering; <= 0: it holds).
+        violations = np.concatenate((low - free, free - high, row_low - rows @ free))
+        if not math.isfinite(float(violations.sum())):
+            # A non-finite Jacobian, twist, joint position, command or body pose (each reaches the
+            # free minimiser or a bound): nothing to trust.
+            return Failed(LimitReason.QP_FAILED)
+        if violations.max() <= 0.0:
             self._active_guess = ()
             return Solved(free, 0, scale)
         bounds = _Bounds(low, high, safe_low, safe_high, cap, rows, row_low, row_faces, self._keep_out)
-        shortcut = solve_active_set(hessian, gradient, low, high, rows, row_low, self._active_guess, free)
+        shortcut = solve_active_set(
+            hessian, gradient, low, high, rows, row_low, self._active_guess, free, violations
+        )
         if shortcut is not None:
             self._active_guess = shortcut.active
             return Solved(shortcut.x, 0, scale, bounds, "active_set")
