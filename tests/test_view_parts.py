@@ -104,7 +104,7 @@ class _FakeScene:
         self.made.append(name)
         return _FakeNode(self, name, **props)
 
-    add_icosphere = add_box = add_line_segments = add_frame = _add
+    add_icosphere = add_box = add_line_segments = add_point_cloud = add_frame = _add
 
 
 def _scene(x: float, radius_m: float = 0.02, with_box: bool = True) -> Scene:
@@ -112,6 +112,7 @@ def _scene(x: float, radius_m: float = 0.02, with_box: bool = True) -> Scene:
     return Scene(
         spheres=(Sphere("/ball", (x, 0.0, 0.0), radius_m, (255, 0, 0)),),
         segments=(Segments("/line", np.zeros((1, 2, 3)), (0, 255, 0), 0.01),),
+        points=(),
         boxes=(box,) if with_box else (),
         frames=(),
         text=(),
@@ -126,6 +127,11 @@ def test_the_drawer_makes_each_node_once_moves_it_then_hides_and_shows_it() -> N
     drawer.draw(_scene(0.5, with_box=False))
     assert sorted(api.made) == ["/ball", "/box", "/line"]  # moved, not made again
     assert ("/ball", "position") in api.moves
+    moves = len(api.moves)
+    drawn_again = _scene(0.5, with_box=False)
+    drawn_again.segments[0].points_in_world[...] = 0.0  # equal values, another array
+    drawer.draw(drawn_again)
+    assert len(api.moves) == moves  # nothing changed: nothing sent
     nodes = drawer._nodes
     assert nodes["/box"].visible is False and nodes["/ball"].visible is True
     drawer.draw(_scene(0.5, radius_m=0.05))  # another radius: made anew

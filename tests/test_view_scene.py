@@ -88,8 +88,9 @@ def test_the_robot_is_drawn_from_the_model_and_ends_at_the_published_effector(
     np.testing.assert_allclose(links.points_in_world[0, 0], [0.0, 0.0, 0.0], atol=1e-12)  # W is the base
     np.testing.assert_allclose(links.points_in_world[-1, 1], state.effector_position_in_world, atol=1e-9)
     np.testing.assert_array_equal(links.points_in_world[1:, 0], links.points_in_world[:-1, 1])  # one chain
-    joints = [s for s in scene.spheres if s.name.startswith("/robot/joint/")]
-    assert len(joints) == links.points_in_world.shape[0]  # every point but the effector's
+    (joints,) = scene.points
+    assert joints.name == "/robot/joints" and joints.rgb == ROBOT_RGB
+    np.testing.assert_array_equal(joints.points_in_world, links.points_in_world[:, 0])  # but the effector
     assert all(np.ptp(links.points_in_world[:, :, k]) > 0.0 for k in (0, 2))
 
 

@@ -15,6 +15,7 @@ Exit status: 0 after Ctrl-C or SIGTERM, 1 when the daemon cannot be reached or t
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -38,6 +39,8 @@ DEFAULT_PORT = 8080
 DEFAULT_DISPLAY_RATE_HZ = 30.0
 EXIT_FAILURE = 1
 EXIT_CONFIG = 2
+VIEWER_NICENESS = 10
+"""The viewer yields the CPU to the daemon beside it (the daemon runs at 0, or SCHED_FIFO as a service)."""
 QUIET_AFTER_S = 2.0
 """No state for this long [s]: the page says so (the daemon stopped, or the network is down)."""
 
@@ -63,6 +66,8 @@ class Viewer:
     frame: Callable[[], None]
     closers: list[Callable[[], None]] = field(default_factory=list)
     panel: CommandPanel | None = None
+    summary: Callable[[], str] | None = None
+    """A line for the end of the run (live: the states received, drawn and not drawn)."""
 
     def close(self) -> None:
         for close in reversed(self.closers):
@@ -97,6 +102,7 @@ def open_live(config: Config, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT
     panel = CommandPanel(view.server.gui, zenoh_sender(config.zenoh))
     rate = TickRate()
     last_state_s = [time.monotonic()]
+    drawn = [0]
 
     def frame() -> None:
         state = feed.newest_state()
@@ -108,8 +114,16 @@ def open_live(config: Config, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT
         last_state_s[0] = now_s
         panel.show_mode(state.mode)
         view.show(state, feed.session(), rate.add(state.t, state.seq), feed.counts().replaced)
+        drawn[0] += 1
 
-    return Viewer(view, frame, [feed.close, view.close], panel)
+    def summary() -> str:
+        counts = feed.counts()
+        return (
+            f"{counts.received} states received, {drawn[0]} drawn, {counts.replaced} not drawn (a newer "
+            f"one came first), {counts.undecodable} undecodable"
+        )
+
+    return Viewer(view, frame, [feed.close, view.close], panel, summary)
 
 
 def open_player(
@@ -139,6 +153,9 @@ def run(args: argparse.Namespace) -> int:
             f"bodylink: --{live_only[0]} is for the live view (a recording holds its config)", file=sys.stderr
         )
         return EXIT_CONFIG
+    if not args.rate_hz > 0.0:
+        print("bodylink: --rate-hz must be > 0", file=sys.stderr)
+        return EXIT_CONFIG
     if (args.user is None) != (args.password_file is None):
         print("bodylink: --user and --password-file go together", file=sys.stderr)
         return EXIT_CONFIG
@@ -154,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError) as error:  # a config, or credentials, this viewer cannot use
         print(f"bodylink: invalid config\n{error}", file=sys.stderr)
         return EXIT_CONFIG
+    os.nice(VIEWER_NICENESS)  # a display must never take the control loop's core
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
@@ -161,5 +179,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         display_loop(viewer.frame, stop, args.rate_hz)
     finally:
+        if viewer.summary is not None:
+            print(f"bodylink view: {viewer.summary()}", flush=True)
         viewer.close()
     return 0

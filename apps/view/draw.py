@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from apps.view.scene import Box, Frame, Scene, Segments, Sphere
+from apps.view.scene import Box, Frame, Points, Scene, Segments, Sphere
 
 BODY_AXES_LENGTH_M = 0.1
 BODY_AXES_RADIUS_M = 0.005
@@ -37,6 +37,9 @@ class SceneDrawer:
         # What each node was made with and cannot be moved into: a change makes it anew.
         self._shapes: dict[str, object] = {}
         self._visible: dict[str, bool] = {}
+        # The last value set per (node, property): viser compares each new pose with numpy (about
+        # 0.2 ms a call), so a value that did not change is not set again.
+        self._set: dict[tuple[str, str], object] = {}
 
     def draw(self, scene: Scene) -> None:
         """Make, move, show or hide the nodes so that the browser shows ``scene``."""
@@ -44,6 +47,8 @@ class SceneDrawer:
             self._sphere(sphere)
         for segments in scene.segments:
             self._segments(segments)
+        for points in scene.points:
+            self._points(points)
         for box in scene.boxes:
             self._box(box)
         for frame in scene.frames:
@@ -62,9 +67,21 @@ class SceneDrawer:
             return node
         if node is not None:
             node.remove()
+        self._set = {key: value for key, value in self._set.items() if key[0] != name}
         self._shapes[name] = shape
         self._visible[name] = True
         return None
+
+    def _move(self, name: str, node: Any, prop: str, value: object) -> None:
+        """Set ``node.<prop>`` unless it holds ``value`` already (tuples and arrays compared by value)."""
+        last = self._set.get((name, prop))
+        if isinstance(value, np.ndarray):
+            if isinstance(last, np.ndarray) and last.shape == value.shape and np.array_equal(last, value):
+                return
+        elif last == value:
+            return
+        setattr(node, prop, value)
+        self._set[(name, prop)] = value
 
     def _sphere(self, sphere: Sphere) -> None:
         node = self._made(sphere.name, (sphere.radius_m, sphere.rgb, sphere.opacity))
@@ -75,7 +92,7 @@ class SceneDrawer:
                 position=sphere.centre_in_world, cast_shadow=False, receive_shadow=False,
             )  # fmt: skip
             return
-        node.position = sphere.centre_in_world
+        self._move(sphere.name, node, "position", sphere.centre_in_world)
 
     def _segments(self, segments: Segments) -> None:
         shape = (segments.points_in_world.shape, segments.rgb, segments.thickness_m)
@@ -86,7 +103,17 @@ class SceneDrawer:
                 colors=segments.rgb, thickness=segments.thickness_m,
             )  # fmt: skip
             return
-        node.points = segments.points_in_world.astype(np.float32)
+        self._move(segments.name, node, "points", segments.points_in_world.astype(np.float32))
+
+    def _points(self, points: Points) -> None:
+        node = self._made(points.name, (points.points_in_world.shape, points.rgb, points.diameter_m))
+        if node is None:
+            self._nodes[points.name] = self._api.add_point_cloud(
+                points.name, points=points.points_in_world.astype(np.float32), colors=points.rgb,
+                point_size=points.diameter_m, point_shape="circle", precision="float32",
+            )  # fmt: skip
+            return
+        self._move(points.name, node, "points", points.points_in_world.astype(np.float32))
 
     def _box(self, box: Box) -> None:
         node = self._made(box.name, (box.half_extents_m, box.rgb, box.wireframe, box.opacity))
@@ -99,8 +126,8 @@ class SceneDrawer:
                 receive_shadow=False,
             )  # fmt: skip
             return
-        node.position = box.centre_in_world
-        node.wxyz = wxyz(box.quat_xyzw)
+        self._move(box.name, node, "position", box.centre_in_world)
+        self._move(box.name, node, "wxyz", wxyz(box.quat_xyzw))
 
     def _frame(self, frame: Frame) -> None:
         node = self._made(frame.name, "frame")
@@ -110,5 +137,5 @@ class SceneDrawer:
                 position=frame.position_in_world, wxyz=wxyz(frame.quat_xyzw),
             )  # fmt: skip
             return
-        node.position = frame.position_in_world
-        node.wxyz = wxyz(frame.quat_xyzw)
+        self._move(frame.name, node, "position", frame.position_in_world)
+        self._move(frame.name, node, "wxyz", wxyz(frame.quat_xyzw))

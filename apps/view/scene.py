@@ -72,6 +72,16 @@ class Segments:
 
 
 @dataclass(frozen=True)
+class Points:
+    """Round points of one size at ``points_in_world`` (shape (n, 3)) [m]: one node for many."""
+
+    name: str
+    points_in_world: FloatArray
+    rgb: Rgb
+    diameter_m: float
+
+
+@dataclass(frozen=True)
 class Box:
     name: str
     centre_in_world: Vector3
@@ -97,13 +107,14 @@ class Scene:
 
     spheres: tuple[Sphere, ...]
     segments: tuple[Segments, ...]
+    points: tuple[Points, ...]
     boxes: tuple[Box, ...]
     frames: tuple[Frame, ...]
     text: tuple[str, ...]
 
     def names(self) -> set[str]:
-        groups: Sequence[Sequence[Sphere | Segments | Box | Frame]] = (
-            self.spheres, self.segments, self.boxes, self.frames
+        groups: Sequence[Sequence[Sphere | Segments | Points | Box | Frame]] = (
+            self.spheres, self.segments, self.points, self.boxes, self.frames
         )  # fmt: skip
         return {item.name for group in groups for item in group}
 
@@ -185,13 +196,11 @@ def _boxes(state: StateMessage, fixed: FixedBoxes) -> list[Box]:
     return boxes
 
 
-def _robot(points_in_world: FloatArray) -> tuple[Segments, list[Sphere]]:
+def _robot(points_in_world: FloatArray) -> tuple[Segments, Points]:
     segments = np.stack([points_in_world[:-1], points_in_world[1:]], axis=1)
-    # None at the last point, the effector frame: the effector's own sphere is drawn there.
-    joints = [
-        Sphere(f"/robot/joint/{i}", _vector(point), ROBOT_JOINT_RADIUS_M, ROBOT_RGB)
-        for i, point in enumerate(points_in_world[:-1])
-    ]
+    # None at the last point, the effector frame: the effector's own sphere is drawn there. One node
+    # for every joint: a frame then moves the arm with two messages, not one per joint.
+    joints = Points("/robot/joints", points_in_world[:-1], ROBOT_RGB, 2.0 * ROBOT_JOINT_RADIUS_M)
     return Segments("/robot/links", segments, ROBOT_RGB, ROBOT_THICKNESS_M), joints
 
 
@@ -251,7 +260,6 @@ def build_scene(
         raise ValueError(f"the state has {len(state.joint_positions)} joints, the model {robot.joint_count}")
     links, joints = _robot(robot.points_in_world(state.joint_positions))
     spheres = [
-        *joints,
         Sphere("/effector", state.effector_position_in_world, EFFECTOR_RADIUS_M, EFFECTOR_RGB),
         Sphere("/desired", state.desired_position_in_world, DESIRED_RADIUS_M, DESIRED_RGB),
     ]
@@ -271,6 +279,7 @@ def build_scene(
     return Scene(
         spheres=tuple(spheres),
         segments=tuple(segments),
+        points=(joints,),
         boxes=tuple(_boxes(state, fixed)),
         frames=tuple(frames),
         text=text_lines(state, session, loop_rate_hz, dropped),

@@ -7,6 +7,8 @@ that calls it. Each frame is one atomic update, so a browser never shows half a 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import threading
 import time
@@ -45,7 +47,9 @@ class ViewerServer:
     ) -> None:  # fmt: skip
         self.robot = robot
         self.fixed = fixed
-        self.server: Any = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+        # viser prints a banner on stdout whatever ``verbose`` says; the command prints its own URL line.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server: Any = viser.ViserServer(host=host, port=port, label=title, verbose=False)
         self.server.scene.set_up_direction("+z")
         self.server.initial_camera.position = CAMERA_POSITION_IN_WORLD
         self.server.initial_camera.look_at = CAMERA_LOOK_AT_IN_WORLD
