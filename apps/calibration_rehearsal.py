@@ -82,7 +82,7 @@ def calibration_poses(model: RobotModel, start_rad: FloatArray, count: int, seed
     return np.asarray(np.clip(start_rad + offsets, lower, upper), dtype=np.float64)
 
 
-class _FakeMotiveScene:
+class FakeMotiveScene:
     """Motive's side: one rigid body at the marker, sent through the real NatNet decoder."""
 
     def __init__(self, motive_in_world: RigidPose, noise_m: float, seed: int, clock: SimulatedClock) -> None:
@@ -161,7 +161,7 @@ def collect_points(
     """Visit each configuration of ``joint_targets_rad`` with the fake arm and pair the points."""
     clock = SimulatedClock()
     robot = FakeRobot(description, lag_s, latency_s, start_time_s=clock.now(), now_s=clock.now)
-    motive = _FakeMotiveScene(true_motive_in_world, noise_m, seed, clock)
+    motive = FakeMotiveScene(true_motive_in_world, noise_m, seed, clock)
     speed_rad_s = 0.5 * description.velocity_limits_rad_s
     marker_in_effector = RigidPose(np.asarray(marker_in_effector_m, dtype=np.float64), np.eye(3))
     joints, in_motive, in_world = [], [], []

@@ -16,6 +16,7 @@ from apps.cli import main
 from common.registration import RegistrationError, RegistrationProblem, register_points
 from common.rotations import RigidPose, matrix_to_axis_angle, quat_to_matrix
 from daemon.config.calibration import load_calibration
+from daemon.config.loader import ConfigError, load_config
 from daemon.control.robot_model import RobotModel
 
 TRUE_POSE = (1.1, 0.4, -0.7, 0.0, 0.0, math.sin(0.4), math.cos(0.4))  # 46 deg about z
@@ -132,3 +133,77 @@ def test_poses_turning_only_the_first_joint_are_coplanar_and_refused() -> None:
             points.points_in_motive_m, points.points_in_world_m, require_non_coplanar=True, min_spread_m=0.02
         )
     assert refused.value.problem is RegistrationProblem.COPLANAR
+
+
+# The other two frames the paper registers: the robot base and the headset's world --------------------
+BASE_TRUTH = (0.9, 1.3, 0.65, 0.0, 0.0, math.sin(-0.6), math.cos(-0.6))  # -69 deg about z
+HEADSET_TRUTH = (-0.3, 0.5, -0.6, 0.0, 0.0, math.sin(0.25), math.cos(0.25))  # 29 deg about z
+
+
+def _recovered(calibration_path: Path, truth: tuple[float, ...]) -> tuple[float, float]:
+    """Position [m] and rotation [rad] errors of a written calibration against its truth."""
+    calibration = load_calibration(calibration_path)
+    position_error_m = float(np.linalg.norm(np.subtract(calibration.transform.position_m, truth[:3])))
+    rotation = quat_to_matrix(calibration.transform.quat_xyzw)
+    return position_error_m, float(
+        np.linalg.norm(matrix_to_axis_angle(quat_to_matrix(truth[3:]).T @ rotation))
+    )
+
+
+@pytest.mark.parametrize(
+    ("frame", "truth_option", "truth", "name", "lever_m"),
+    [
+        ("base", "--true-base-in-world", BASE_TRUTH, "base_in_world", 0.1),
+        ("headset", "--true-headset-world-in-world", HEADSET_TRUTH, "headset_world_in_world", 0.15),
+    ],
+)
+def test_the_base_and_the_headset_world_are_recovered_within_the_noise(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], frame: str, truth_option: str,
+    truth: tuple[float, ...], name: str, lever_m: float,
+) -> None:  # fmt: skip
+    noise_m = 0.001
+    argv = ["--frame", frame, "--noise-m", str(noise_m), "--seed", "3", truth_option, *map(str, truth)]
+    status, out = _calibrate(tmp_path, *argv)
+    printed = capsys.readouterr().out
+    assert status == 0, printed
+    assert f"{name}: position_m" in printed
+    assert load_calibration(out).transform_name == name
+    position_error_m, angle_error_rad = _recovered(out, truth)
+    # The points spread about lever_m around their centre, which lies about a metre from the child
+    # frame's origin (the headset's world) or the world's (the base): a rotation error of noise / lever
+    # moves that origin by about noise / lever times that metre.
+    assert angle_error_rad < 3 * noise_m / lever_m
+    assert position_error_m < 3 * noise_m * (1.0 + 1.0 / lever_m)
+
+
+def test_the_daemon_uses_the_base_and_headset_calibrations_from_its_config(tmp_path: Path) -> None:
+    """``{calibration: FILE}`` at robot.base_pose_in_world and at a headset body's headset_world_in_world:
+    the effective config holds the files' transforms; a file of the wrong frame at a key is refused."""
+    files = {}
+    for frame in ("base", "headset"):
+        status, written = _calibrate(tmp_path, "--frame", frame)
+        assert status == 0
+        files[frame] = written.rename(tmp_path / f"{frame}.yaml")
+    base_file, headset_file = files["base"], files["headset"]
+    config_path = tmp_path / "calibrated.yaml"
+    config_path.write_text(
+        "robot:\n  base_pose_in_world: {calibration: base.yaml}\n"
+        "inputs:\n  body:\n    kind: hololens\n    headset_world_in_world: {calibration: headset.yaml}\n",
+        encoding="utf-8",
+    )
+    config = load_config(config_path)
+    assert config.robot.base_pose_in_world == load_calibration(base_file).transform
+    assert config.inputs.body.headset_world_in_world == load_calibration(headset_file).transform  # type: ignore[union-attr]
+    # The daemon's model places the base where the file says.
+    model = RobotModel.from_config(config.robot)
+    fresh = RobotModel(config.robot.model)
+    q = model.start_joint_positions_rad
+    base = load_calibration(base_file).transform
+    expected = RigidPose.from_position_quat(base.position_m, base.quat_xyzw).transform_point(
+        fresh.effector_pose(q).position
+    )
+    np.testing.assert_allclose(model.effector_pose(q).position, expected, atol=1e-12)
+    swapped = tmp_path / "swapped.yaml"
+    swapped.write_text("robot:\n  base_pose_in_world: {calibration: headset.yaml}\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match="registers headset_world_in_world, this key needs base_in_world"):
+        load_config(swapped)
