@@ -25,7 +25,7 @@ from adapters.hololens.config import HoloLensConfig
 from adapters.hololens.frames import position_right_handed_to_unity, quat_right_handed_to_unity
 from adapters.hololens.subscriber import HoloLensBodySource
 from adapters.registry import AdapterContext
-from apps.calibration_rehearsal import STEP_S, RehearsalError, FakeMotiveScene
+from apps.calibration_rehearsal import STEP_S, FakeMotiveScene, RehearsalError
 from common.arrays import FloatArray
 from common.rotations import RigidPose, axis_angle_to_matrix, rotation_about_z
 from daemon.clock import SimulatedClock
