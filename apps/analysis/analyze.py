@@ -10,13 +10,16 @@ from __future__ import annotations
 import multiprocessing
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from multiprocessing.pool import Pool
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
 from apps.analysis import figures
+from apps.analysis.metrics import FloatArray
 from apps.analysis.questionnaire import Answers, read_questionnaires
 from apps.analysis.recording import FileRead, read_file
 from apps.analysis.report import write_report
@@ -53,10 +56,11 @@ class Analysis:
 
 
 def read_all(
-    paths: Sequence[str], jobs: int | None = None, progress: bool = True
+    paths: Sequence[str], jobs: int | None = None, progress: bool = True, pool: Pool | None = None
 ) -> tuple[list[ParticipantData], int]:
     """The participants of ``paths`` (session folders or recordings), the recordings read on
-    ``jobs`` processes (None: every core); and the count of state messages read.
+    ``pool`` (None: a pool of ``jobs`` processes, None: every core, made for it); and the count of
+    state messages read.
 
     Raises:
         RecordingReadError: a path or recording that cannot be read (named).
@@ -64,25 +68,38 @@ def read_all(
     sources = expand(list(paths))
     files = [recording for source in sources for recording in source.recordings]
     order = sorted(range(len(files)), key=lambda k: -files[k].stat().st_size)  # the largest first
-    workers = min(jobs or os.cpu_count() or 1, len(files))
     reads: dict[int, FileRead] = {}
     bar = tqdm(total=len(files), desc="reading recordings", unit="file", disable=not progress)
-    if workers <= 1:
-        for k in order:
-            reads[k] = read_file(files[k])
-            bar.update()
-    else:
-        # spawn: a clean interpreter per worker (the parent may hold threads: tqdm's, a daemon's).
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+    own = pool is None and min(_workers(jobs), len(files)) > 1
+    if own:
+        pool = _pool(min(_workers(jobs), len(files)))
+    try:
+        if pool is None:
+            for k in order:
+                reads[k] = read_file(files[k])
+                bar.update()
+        else:
             for k, read in zip(order, pool.imap(read_file, [files[k] for k in order]), strict=True):
                 reads[k] = read
                 bar.update()
+    finally:
+        if own and pool is not None:
+            pool.close()
     bar.close()
     participants, k = [], 0
     for source in sources:
         participants.append(merge(source, [reads[k + n] for n in range(len(source.recordings))]))
         k += len(source.recordings)
     return participants, sum(read.states for read in reads.values())
+
+
+def _workers(jobs: int | None) -> int:
+    return jobs or os.cpu_count() or 1
+
+
+def _pool(workers: int) -> Pool:
+    # spawn: a clean interpreter per worker (the parent may hold threads: tqdm's, a daemon's).
+    return multiprocessing.get_context("spawn").Pool(workers)
 
 
 def analyze(
@@ -101,28 +118,54 @@ def analyze(
     """
     answers: list[Answers] = [] if questionnaire_file is None else read_questionnaires(questionnaire_file)
     started = time.perf_counter()
-    participants, states = read_all(paths, jobs, progress)
-    read_s = time.perf_counter() - started
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    rows = target_rows(participants)
-    tests = paper_tests(rows, answers)
-    bands = curve_bands([row for row in rows if row.mode == "dual"])
-    result = Analysis(participants, rows, tests, read_s=read_s, states=states)
-    result.files += [
-        write_targets(folder / "targets.csv", rows),
-        write_trials(folder / "trials.csv", rows),
-        write_curves(folder / "curves.csv", bands),
-        write_tests(folder / "tests.csv", tests),
-    ]
-    result.files += figures.completion_time_per_participant(rows, tests, folder)
-    result.files += figures.total_body_displacement(rows, tests, folder, rotation=False)
-    result.files += figures.total_body_displacement(rows, tests, folder, rotation=True)
-    result.files += figures.questionnaires(answers, tests, folder)
-    result.files += figures.control_distribution(bands, folder)
-    result.files += figures.completion_time_per_trial(rows, tests, folder)
-    result.files += figures.body_usage(rows, tests, folder)
+    pool = _pool(_workers(jobs)) if _workers(jobs) > 1 else None
+    try:
+        participants, states = read_all(paths, jobs, progress, pool)
+        read_s = time.perf_counter() - started
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        rows = target_rows(participants)
+        tests = paper_tests(rows, answers)
+        bands = curve_bands([row for row in rows if row.mode == "dual"])
+        result = Analysis(participants, rows, tests, read_s=read_s, states=states)
+        result.files += [
+            write_targets(folder / "targets.csv", rows),
+            write_trials(folder / "trials.csv", rows),
+            write_curves(folder / "curves.csv", bands),
+            write_tests(folder / "tests.csv", tests),
+        ]
+        for paths_drawn in _draw(pool, rows, tests, answers, bands, folder):
+            result.files += paths_drawn
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
     report = write_report(folder / "report.md", rows, answers, tests, list(paths), simulated_participants)
     result.files.append(report)
     result.compute_s = time.perf_counter() - started - read_s
     return result
+
+
+def _draw(
+    pool: Pool | None,
+    rows: list[TargetRow],
+    tests: list[TestResult],
+    answers: list[Answers],
+    bands: dict[str, FloatArray],
+    folder: Path,
+) -> list[list[Path]]:
+    """Every figure, on the pool's processes when there is one (each figure is a second or so of
+    matplotlib, the analysis's largest cost after the reading)."""
+    calls: list[tuple[Callable[..., list[Path]], tuple[Any, ...]]] = [
+        (figures.completion_time_per_participant, (rows, tests, folder)),
+        (figures.total_body_displacement, (rows, tests, folder, False)),
+        (figures.total_body_displacement, (rows, tests, folder, True)),
+        (figures.questionnaires, (answers, tests, folder)),
+        (figures.control_distribution, (bands, folder)),
+        (figures.completion_time_per_trial, (rows, tests, folder)),
+        (figures.body_usage, (rows, tests, folder)),
+    ]
+    if pool is None:
+        return [function(*arguments) for function, arguments in calls]
+    pending = [pool.apply_async(function, arguments) for function, arguments in calls]
+    return [result.get() for result in pending]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -155,11 +156,9 @@ def curve_bands(rows: Sequence[TargetRow]) -> dict[str, FloatArray]:
             bands[name] = np.full((3, CURVE_POINTS, 3), np.nan)
             bands["n"] = np.zeros(3)
             continue
-        bands[name] = (
-            np.nanpercentile(stack, [50, 25, 75], axis=0)
-            if np.isfinite(stack).any()
-            else np.full((3, CURVE_POINTS, 3), np.nan)
-        )
+        with warnings.catch_warnings():  # an axis the 2 cm rule left out at every target: NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            bands[name] = np.nanpercentile(stack, [50, 25, 75], axis=0)
         bands["n"] = np.isfinite(stack[:, -1, :]).sum(axis=0).astype(np.float64)
     return bands
 
