@@ -147,6 +147,7 @@ def _run_moving_body(
     return clearances, effector.position, GEN3.effector_pose(q).position
 
 
+@pytest.mark.slow  # a loopback run or many examples: out of the edit loop's tier
 def test_a_box_coming_at_the_effector_pushes_every_arm_point_away() -> None:
     # 3 cm/s toward the arm for 4 s: the box's grown face, 5 cm away at the start, sweeps 12 cm.
     clearances, first, last = _run_moving_body(np.array([-0.03, 0.0, 0.0]), 0.0, 800)
@@ -155,6 +156,7 @@ def test_a_box_coming_at_the_effector_pushes_every_arm_point_away() -> None:
     assert min(clearances) < 0.005  # and the box did reach it
 
 
+@pytest.mark.slow  # a loopback run or many examples: out of the edit loop's tier
 @settings(max_examples=8, deadline=None, derandomize=True)
 @given(
     velocity=st.tuples(st.floats(-0.04, 0.0), st.floats(-0.02, 0.02), st.floats(-0.02, 0.02)),
@@ -218,6 +220,7 @@ def test_arming_in_joystick_mode_with_body_boxes_and_no_body_is_a_controlled_sto
 
 
 # (d) A loopback run: never inside the box where the body had it on that tick ---------------------------
+@pytest.mark.slow  # a loopback run or many examples: out of the edit loop's tier
 @pytest.mark.parametrize("sway_m", [0.0, 0.02])
 def test_a_loopback_run_keeps_every_arm_point_out_of_the_swaying_body_box(sway_m: float) -> None:
     """The joystick moves the desired point 15 cm sideways and 10 cm up, over the top of a box in front

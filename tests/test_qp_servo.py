@@ -162,6 +162,7 @@ WALL_CONFIG = _config(boxes=[WALL])
 WALL_SERVO = _servo(WALL_CONFIG, GEN3)
 
 
+@pytest.mark.slow  # a loopback run or many examples: out of the edit loop's tier
 @settings(max_examples=12, deadline=None, derandomize=True)
 @given(
     offset=st.tuples(
@@ -187,6 +188,7 @@ def test_random_targets_behind_a_box_never_bring_an_arm_point_inside(
 
 
 # (d) A loopback run with a box across the straight path ---------------------------------------------------
+@pytest.mark.slow  # a loopback run or many examples: out of the edit loop's tier
 def test_a_loopback_run_goes_around_a_box_across_its_path_and_reaches_the_target() -> None:
     """The joystick moves the desired point 15 cm sideways and 10 cm up, over the top of a box whose
     grown top face (the effector's 5 cm radius) the straight path of the effector crosses: the
