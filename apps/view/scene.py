@@ -46,7 +46,8 @@ TARGET_CENTRE_RADIUS_M = 0.006
 """The target's centre, an opaque dot inside its translucent tolerance sphere."""
 TOLERANCE_OPACITY = 0.35
 KEEP_OUT_OPACITY = 0.2
-ROBOT_JOINT_RADIUS_M = 0.02
+ROBOT_JOINT_DIAMETER_M = 0.025
+"""viser's point size, a joint's disc: smaller than the effector's sphere beside it."""
 LINK_THICKNESS_M = 0.008
 ROBOT_THICKNESS_M = 0.035
 IDENTITY_QUAT_XYZW: Quaternion = (0.0, 0.0, 0.0, 1.0)
@@ -200,7 +201,7 @@ def _robot(points_in_world: FloatArray) -> tuple[Segments, Points]:
     segments = np.stack([points_in_world[:-1], points_in_world[1:]], axis=1)
     # None at the last point, the effector frame: the effector's own sphere is drawn there. One node
     # for every joint: a frame then moves the arm with two messages, not one per joint.
-    joints = Points("/robot/joints", points_in_world[:-1], ROBOT_RGB, 2.0 * ROBOT_JOINT_RADIUS_M)
+    joints = Points("/robot/joints", points_in_world[:-1], ROBOT_RGB, ROBOT_JOINT_DIAMETER_M)
     return Segments("/robot/links", segments, ROBOT_RGB, ROBOT_THICKNESS_M), joints
 
 

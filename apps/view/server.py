@@ -22,9 +22,10 @@ from apps.view.scene import FixedBoxes, RobotLinks, Scene, build_scene
 from protocol.session import SessionMessage
 from protocol.state import StateMessage
 
-# Beside the arm, in front of the participant's place in the loopback default, looking at the space between.
-CAMERA_POSITION_IN_WORLD = (0.7, -2.3, 1.2)
-CAMERA_LOOK_AT_IN_WORLD = (0.7, 0.1, 0.4)
+# Behind the arm's right, above: the arm, the targets' sphere and the participant facing it (the
+# loopback default places them 1.5 m apart along x) in one view, none hiding another.
+CAMERA_POSITION_IN_WORLD = (-0.5, -1.7, 1.3)
+CAMERA_LOOK_AT_IN_WORLD = (0.8, 0.1, 0.4)
 CAMERA_FOV_RAD = 0.8
 
 _log = logging.getLogger("bodylink.view")
