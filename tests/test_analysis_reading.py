@@ -26,7 +26,7 @@ class _Recording:
 
     def __init__(self, path: Path) -> None:
         self.stream = path.open("wb")
-        self.writer = Writer(self.stream)
+        self.writer = Writer(self.stream, chunk_size=16 * 1024)  # many chunks, as a long session has
         self.writer.start()
         schema = self.writer.register_schema("json", "jsonschema", b"{}")
         self.state = self.writer.register_channel("bodylink/state", "json", schema)
@@ -118,8 +118,25 @@ def test_a_missing_or_broken_recording_is_named(tmp_path: Path) -> None:
         expand([str(tmp_path / "empty")])
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file at all")
-    with pytest.raises(RecordingReadError, match=r"bad\.mcap: not a readable recording.*--repair"):
+    with pytest.raises(RecordingReadError, match=r"bad\.mcap: not a readable recording: .*no MCAP magic"):
         read_file(bad)
+    recording = _session(tmp_path / "P07") / "run-001.mcap"
+    data = bytearray(recording.read_bytes())
+    data[len(data) // 3] ^= 0xFF  # one bit pattern flipped inside a chunk
+    bad.write_bytes(bytes(data))
+    with pytest.raises(RecordingReadError, match=r"bad\.mcap: not a readable recording: .*byte \d+: chunk"):
+        read_file(bad)
+
+
+def test_a_recording_cut_by_a_killed_run_reads_up_to_its_last_whole_chunk(tmp_path: Path) -> None:
+    recording = _session(tmp_path / "P07") / "run-001.mcap"
+    whole = read_file(recording)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(recording.read_bytes()[: recording.stat().st_size // 2])
+    read = read_file(cut)
+    assert 0 < read.states < whole.states
+    assert read.attempts[0].trial_name == "Joystick 1" and len(read.attempts[0].targets) == 2
+    assert_allclose(read.attempts[0].targets[1].t_s, whole.attempts[0].targets[1].t_s)
 
 
 QUESTIONNAIRE = """# the paper's six questions, answers -3 .. 3

@@ -140,7 +140,8 @@ def analyze(
         if pool is not None:
             pool.close()
             pool.join()
-    report = write_report(folder / "report.md", rows, answers, tests, list(paths), simulated_participants)
+    simulated = simulated_participants or any(data.simulated for data in participants)
+    report = write_report(folder / "report.md", rows, answers, tests, list(paths), simulated)
     result.files.append(report)
     result.compute_s = time.perf_counter() - started - read_s
     return result

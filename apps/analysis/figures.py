@@ -73,7 +73,8 @@ def _grouped_boxes(
     ax.set_xticks(range(len(groups)), list(groups))
     ax.set_xlim(-0.6, len(groups) - 0.4)
     handles = [Rectangle((0, 0), 1, 1, color=colours[name], alpha=0.6) for name in series]
-    ax.legend(handles, [MODE_TITLES.get(name, name) for name in series], loc="upper left", fontsize=8)
+    labels = [MODE_TITLES.get(name, name) for name in series]
+    ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)  # clear of the marks
     ax.grid(axis="y", alpha=0.3)
 
 

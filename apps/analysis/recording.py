@@ -7,8 +7,9 @@ its ``bodylink/state`` messages, one per tick, give between them the body pose E
 the control distribution of a dual-mode target, which is a curve over normalised time: for it the
 states at :data:`CURVE_POINTS` instants evenly spread over [t0, tf] are kept (the nearest tick to
 each). So of the ~200 states a second only a few per target are decoded (JSON): the rest are
-passed over as bytes, and reading a recording costs about what the ``mcap`` library's own iteration
-does.
+passed over as bytes, and the file's other records are skipped by their length
+(:mod:`apps.analysis.mcap_scan`): reading a recording costs less than iterating it with the ``mcap``
+library.
 """
 
 from __future__ import annotations
@@ -18,14 +19,16 @@ import os
 from dataclasses import dataclass, field
 
 import numpy as np
-from mcap.reader import make_reader
 from numpy.typing import NDArray
 
 from apps.analysis.events import AttemptSpan, EventReader, TargetSpan
+from apps.analysis.mcap_scan import McapScanError, scan_messages
 from common.errors import BodylinkError
 
 STATE_TOPIC = "bodylink/state"
 EVENTS_TOPIC = "bodylink/events"
+RUN_TOPIC = "bodylink/run"
+TOPICS = frozenset((STATE_TOPIC, EVENTS_TOPIC, RUN_TOPIC))
 CURVE_POINTS = 101  # normalised time 0, 0.01, ..., 1 for the control-distribution curves
 # An event's time and its tick's state time may differ in the last bits (rounded apart) [s].
 SAME_TICK_S = 1e-6
@@ -76,12 +79,15 @@ class AttemptRead:
 
 @dataclass(slots=True)
 class FileRead:
-    """What one recording holds for the analysis: its participant (None in a plain run) and attempts."""
+    """What one recording holds for the analysis: its participant (None in a plain run), its attempts,
+    its count of states, and whether its body input was the loopback's simulated participant (the
+    run's configuration, ``bodylink/run``, says)."""
 
     path: str
     participant: str | None
     attempts: list[AttemptRead]
     states: int
+    simulated: bool = False
 
 
 @dataclass(slots=True)
@@ -141,14 +147,15 @@ def read_file(path: str | os.PathLike[str]) -> FileRead:
     """Read one recording (a complete MCAP file) into its attempts and targets.
 
     Raises:
-        RecordingReadError: the file is missing, not an MCAP file, or has no summary (a killed run:
-            ``bodylink record-info --repair`` makes it readable).
+        RecordingReadError: the file is missing, not an MCAP file, or damaged (a killed run's file
+            is read up to its last whole chunk).
     """
     events = EventReader()
     attempts: dict[int, AttemptRead] = {}  # id(AttemptSpan) -> its read
     open_window: _Window | None = None
     closing: list[_Window] = []  # validated, waiting for the states up to tf
     states = 0
+    simulated = False
 
     def attempt_of(span: AttemptSpan) -> AttemptRead:
         read = attempts.get(id(span))
@@ -161,46 +168,39 @@ def read_file(path: str | os.PathLike[str]) -> FileRead:
             window.attempt.targets.append(_samples(window.span, window.states))
 
     try:
-        with open(path, "rb") as stream:
-            messages = make_reader(stream).iter_messages(
-                topics=[STATE_TOPIC, EVENTS_TOPIC], log_time_order=False
-            )
-            for _, channel, message in messages:
-                if channel.topic == EVENTS_TOPIC:
-                    event = json.loads(message.data)
-                    t_s = event["t"]
-                    validated = events.take(event["kind"], event["detail"], t_s)
-                    if validated is not None and open_window is not None:
-                        open_window.span = validated
-                        closing.append(open_window)
-                        open_window = None
-                    current = events.current
-                    if (
-                        event["kind"] == "target"
-                        and current is not None
-                        and event["detail"].startswith("shown")
-                    ):
-                        open_window = _Window(None, t_s, attempt_of(current))
-                    elif current is None:
-                        open_window = None
-                    continue
-                states += 1
-                if open_window is None and not closing:
-                    continue  # outside every target: not even its time is read
-                t_s = _state_time(message.data)
-                while closing and t_s > closing[0].tf_s + SAME_TICK_S:
-                    finish(closing.pop(0))
-                for window in closing:
-                    window.states.append((t_s, message.data))
-                if open_window is not None and t_s >= open_window.t0_s - SAME_TICK_S:
-                    open_window.states.append((t_s, message.data))
+        for topic, _, payload in scan_messages(path, TOPICS):
+            if topic == RUN_TOPIC:
+                body = json.loads(payload).get("config", {}).get("inputs", {}).get("body", {})
+                simulated = body.get("kind") == "simulated"
+                continue
+            if topic == EVENTS_TOPIC:
+                event = json.loads(payload)
+                t_s = event["t"]
+                validated = events.take(event["kind"], event["detail"], t_s)
+                if validated is not None and open_window is not None:
+                    open_window.span = validated
+                    closing.append(open_window)
+                    open_window = None
+                current = events.current
+                if event["kind"] == "target" and current is not None and event["detail"].startswith("shown"):
+                    open_window = _Window(None, t_s, attempt_of(current))
+                elif current is None:
+                    open_window = None
+                continue
+            states += 1
+            if open_window is None and not closing:
+                continue  # outside every target: not even its time is read
+            t_s = _state_time(payload)
+            while closing and t_s > closing[0].tf_s + SAME_TICK_S:
+                finish(closing.pop(0))
+            for window in closing:
+                window.states.append((t_s, payload))
+            if open_window is not None and t_s >= open_window.t0_s - SAME_TICK_S:
+                open_window.states.append((t_s, payload))
     except FileNotFoundError:
         raise RecordingReadError(f"{path}: no such recording") from None
-    except Exception as error:  # mcap raises its own errors on damaged and summary-less files
-        raise RecordingReadError(
-            f"{path}: not a readable recording ({type(error).__name__}: {error}); a recording of a "
-            f"killed run has no summary: `bodylink record-info --repair {path}` makes it readable"
-        ) from error
+    except (McapScanError, OSError, ValueError, KeyError) as error:
+        raise RecordingReadError(f"{path}: not a readable recording: {error}") from error
     for window in closing:
         finish(window)
     for span in events.attempts:
@@ -209,7 +209,8 @@ def read_file(path: str | os.PathLike[str]) -> FileRead:
         if not read.mode and read.targets:  # a plain run's trial: its mode is the states'
             read.mode = read.targets[0].mode
             read.trial_name = f"{read.mode.capitalize()} 1"
-    return FileRead(str(path), events.participant, [attempt_of(span) for span in events.attempts], states)
+    attempts_read = [attempt_of(span) for span in events.attempts]
+    return FileRead(str(path), events.participant, attempts_read, states, simulated)
 
 
 def _state_time(payload: bytes) -> float:

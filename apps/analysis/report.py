@@ -140,7 +140,11 @@ def write_report(
     participants = sorted({r.participant for r in rows})
     lines = ["# Results", ""]
     if simulated_participants:
-        lines += ["**Simulated participants** (`bodylink campaign`): not people; see participants.csv.", ""]
+        lines += [
+            "**Simulated participants**: the recordings' body input is the loopback backend's simulated "
+            "participant, not a person (a `bodylink campaign`: see its participants.csv).",
+            "",
+        ]
     if any(a.simulated for a in answers):
         lines += [
             "**The questionnaire answers are simulated**, drawn from each simulated participant's model.",

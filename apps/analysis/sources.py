@@ -44,11 +44,13 @@ class ParticipantData:
     participant: the session's participant (or the recording's or folder's name).
     source: the PATH it came from.
     trials: its trials, in schedule order.
+    simulated: its recordings' body input was the loopback's simulated participant.
     """
 
     participant: str
     source: str
     trials: list[TrialData] = field(default_factory=list)
+    simulated: bool = False
 
 
 def expand(paths: list[str]) -> list[Source]:
@@ -84,6 +86,6 @@ def merge(source: Source, reads: list[FileRead]) -> ParticipantData:
                 counted[attempt.trial_index] = TrialData(
                     attempt.trial_index, attempt.trial_name, attempt.mode, attempt.targets
                 )
-    data = ParticipantData(participant, str(source.path))
+    data = ParticipantData(participant, str(source.path), simulated=any(read.simulated for read in reads))
     data.trials = [counted[index] for index in sorted(counted)]
     return data
