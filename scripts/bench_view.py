@@ -6,6 +6,9 @@ every case alike), the daemon of ``bench_loop.py``'s real-time run (Gen3, dual m
 backend, the state published on Zenoh every tick) for ``--seconds``:
 
 - ``none``: no viewer (the anchor);
+- ``subscriber``: a plain Zenoh subscriber process on the state key (``bench_loop.py``'s), what any
+  client costs the daemon, a headset too: the daemon then sends every state over TCP (the anchor of
+  the viewer's own cost);
 - ``viewer``: a ``bodylink view --connect`` process subscribed to the daemon's keys, serving its page
   (a browser on another machine costs the daemon nothing more);
 - ``viewer_browser``: the same with headless Chromium showing the page on this machine (its WebGL in
@@ -13,11 +16,12 @@ backend, the state published on Zenoh every tick) for ``--seconds``:
 
 For each case: the loop's start lateness p50 / p99 [us], missed ticks, ticks, and the process's CPU
 share (and the viewer process's, which runs at nice 10 as ``bodylink view`` always does); the ratio
-of each case's p99 to ``none``'s; and the viewer's own line (the states it received, drew, and did
-not draw because a newer one came first).
+of each case's p99 to ``none``'s, and of the viewer's to ``subscriber``'s; and the viewer's own line
+(the states it received, drew, and did not draw because a newer one came first).
 
     python scripts/bench_view.py --json                # one JSON object on stdout
     python scripts/bench_view.py --seconds 20 --rounds 3
+    sudo .venv/bin/python scripts/bench_view.py --fifo 20 --json   # the loop as the service runs it
 """
 
 from __future__ import annotations
@@ -32,7 +36,8 @@ import time
 from typing import Any
 
 import numpy as np
-from bench_loop_parts import bench_config, percentiles_us, real_time_run, run_async
+from bench_loop import _scheduling
+from bench_loop_parts import Subscriber, bench_config, percentiles_us, real_time_run, run_async
 
 from daemon.clock import MonotonicClock
 from daemon.runtime import Daemon
@@ -103,25 +108,35 @@ class _Attached:
         return lines[-1].removeprefix("bodylink view: ") if lines else ""
 
 
-async def _measured(case: str, seconds: float, spin_s: float) -> tuple[Any, float, float | None, str]:
+async def _measured(
+    case: str, seconds: float, spin_s: float, fifo_priority: int | None
+) -> tuple[Any, float, float | None, str]:
     """One run of the daemon with ``case`` beside it: its loop's counters, its CPU share, the viewer's
-    CPU share (None without one) and the viewer's summary line."""
+    CPU share (None without one) and the viewer's summary line. With ``fifo_priority`` the loop's
+    thread runs under SCHED_FIFO, as the service runs it (the viewer and the browser, started before,
+    keep the normal policy)."""
     clock = MonotonicClock(spin_s)
     with Daemon(bench_config(200.0, zenoh=True), clock) as daemon:
         endpoint = daemon.config.zenoh.listen[0]
-        attached = None if case == "none" else _Attached(endpoint, case == "viewer_browser")
+        subscriber = Subscriber(endpoint, daemon.keys.state) if case == "subscriber" else None
+        attached = None if case in ("none", "subscriber") else _Attached(endpoint, case == "viewer_browser")
         viewer_cpu = None
         try:
-            stats, cpu_share = await real_time_run(clock, 200.0, seconds, daemon.pipeline.step)
+            with _scheduling(fifo_priority):
+                stats, cpu_share = await real_time_run(clock, 200.0, seconds, daemon.pipeline.step)
             daemon.robot.stop()
             viewer_cpu = None if attached is None else attached.cpu_share()
         finally:
             summary = "" if attached is None else attached.stop()
+            if subscriber is not None:
+                subscriber.kill()
     return stats, cpu_share, viewer_cpu, summary
 
 
-def bench(seconds: float, rounds: int, spin_s: float, browser: bool) -> dict[str, Any]:
-    cases = ["none", "viewer"] + (["viewer_browser"] if browser else [])
+def bench(
+    seconds: float, rounds: int, spin_s: float, browser: bool, fifo_priority: int | None = None
+) -> dict[str, Any]:
+    cases = ["none", "subscriber", "viewer"] + (["viewer_browser"] if browser else [])
     lateness: dict[str, list[np.ndarray]] = {case: [] for case in cases}
     missed = dict.fromkeys(cases, 0)
     ticks = dict.fromkeys(cases, 0)
@@ -130,7 +145,9 @@ def bench(seconds: float, rounds: int, spin_s: float, browser: bool) -> dict[str
     summaries: dict[str, list[str]] = {case: [] for case in cases}
     for _ in range(rounds):
         for case in cases:
-            stats, cpu_share, viewer_share, summary = run_async(_measured(case, seconds, spin_s))
+            stats, cpu_share, viewer_share, summary = run_async(
+                _measured(case, seconds, spin_s, fifo_priority)
+            )
             if viewer_share is not None:
                 viewer_cpu[case].append(viewer_share)
             lateness[case].append(stats.lateness_s)
@@ -154,6 +171,10 @@ def bench(seconds: float, rounds: int, spin_s: float, browser: bool) -> dict[str
         results[f"p99_ratio_{case}_vs_none"] = round(
             results[f"lateness_us_p99_{case}"] / max(results["lateness_us_p99_none"], 1e-3), 2
         )
+    for case in cases[2:]:
+        results[f"p99_ratio_{case}_vs_subscriber"] = round(
+            results[f"lateness_us_p99_{case}"] / max(results["lateness_us_p99_subscriber"], 1e-3), 2
+        )
     return results
 
 
@@ -166,6 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=2, help="turns of every case")
     parser.add_argument("--spin-s", type=float, default=DEFAULT_SPIN_S, help="MonotonicClock's spin [s]")
     parser.add_argument("--no-browser", action="store_true", help="leave out the case with a local browser")
+    parser.add_argument(
+        "--fifo",
+        type=int,
+        metavar="PRIORITY",
+        help="the daemon's loop under SCHED_FIFO, as the service (root)",
+    )
     args = parser.parse_args(argv)
     browser = not args.no_browser and os.path.exists(CHROMIUM)
     results: dict[str, Any] = {
@@ -176,8 +203,9 @@ def main(argv: list[str] | None = None) -> int:
         "rounds": args.rounds,
         "cpus": os.cpu_count(),
         "load_average_1min_at_start": round(os.getloadavg()[0], 2),
+        "sched": "other" if args.fifo is None else f"fifo {args.fifo}",
     }
-    results.update(bench(args.seconds, args.rounds, args.spin_s, browser))
+    results.update(bench(args.seconds, args.rounds, args.spin_s, browser, args.fifo))
     if args.json:
         print(json.dumps(results))
     else:

@@ -3,6 +3,7 @@ the drawer's nodes (over a fake viser scene), the commands' reply lines and the 
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -10,13 +11,16 @@ import numpy as np
 import pytest
 
 from apps.cli import main
+from apps.view.cli import live_config
 from apps.view.controls import reply_text
 from apps.view.draw import SceneDrawer
 from apps.view.live import _Newest
 from apps.view.player import Playhead, RecordingError, load_recording
 from apps.view.scene import Box, Scene, Segments, Sphere
 from daemon.clock import SimulatedClock
+from daemon.config import Config, parse_config
 from protocol.commands import CommandReplyMessage
+from protocol.session import SessionMessage
 
 RECORDINGS = Path(__file__).parent / "recordings"
 
@@ -159,3 +163,34 @@ def test_a_file_that_is_not_a_recording_fails_naming_it(
 ) -> None:
     assert main(["view", str(tmp_path / "missing.mcap"), "--port", "0"]) == 1
     assert "missing.mcap: no state to show (cannot open" in capsys.readouterr().err
+
+
+def test_a_connect_endpoint_and_a_user_make_the_viewer_a_client_of_that_daemon_with_that_login() -> None:
+    lab = parse_config({"zenoh": {"security": {
+        "user": "bodylink", "password_file": "zenoh.password", "dictionary_file": "users.txt",
+        "access_control": {"enabled": True, "may_command": ["bodylink"]},
+    }}})  # fmt: skip
+    config = live_config(lab, "tcp/192.168.1.30:7447", "viewer", "viewer.password")
+    assert config.zenoh.connect == ("tcp/192.168.1.30:7447",) and config.zenoh.listen == ()
+    security = config.zenoh.security
+    assert (security.user, security.password_file) == ("viewer", "viewer.password")
+    assert security.access_control == lab.zenoh.security.access_control
+    assert live_config(Config(), None, None, None) == Config()  # the daemon of the config, as it is
+
+
+def _session(t_s: float, phase: str) -> SessionMessage:
+    return SessionMessage(
+        t=t_s, participant="P07", phase=phase, trial_index=0, trial_name="Joystick 1", trial_mode="joystick",
+        trial_count=7, trials_complete=0, attempt=None, target_index=None, target_count=None,
+        target_position_in_world=None, target_radius_m=None, gain_m_s=0.2, gains_m_s=(0.2,), gain_kept=True,
+        prompt="",
+    )  # fmt: skip
+
+
+def test_the_session_message_shown_is_the_last_one_before_the_moment() -> None:
+    recording = load_recording(RECORDINGS / "body-gen3.mcap")
+    rest, trial = _session(1.0, "rest"), _session(2.0, "trial")
+    recording = dataclasses.replace(recording, sessions=((1.0, rest), (2.0, trial)))
+    assert recording.session_at(0.5) is None
+    assert recording.session_at(1.0) is rest and recording.session_at(1.99) is rest
+    assert recording.session_at(2.0) is trial and recording.session_at(99.0) is trial

@@ -80,8 +80,9 @@ def live_config(config: Config, connect: str | None, user: str | None, password_
     if connect is not None:
         zenoh = zenoh.model_copy(update={"listen": (), "connect": (connect,)})
     if user is not None:
+        # Only the login changes: a client session reads no dictionary and applies no access control.
         security = zenoh.security.model_dump()
-        security.update(user=user, password_file=password_file, dictionary_file=None)
+        security.update(user=user, password_file=password_file)
         zenoh = zenoh.model_copy(update={"security": ZenohSecurityConfig.model_validate(security)})
     return config.model_copy(update={"zenoh": zenoh})
 

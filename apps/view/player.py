@@ -68,8 +68,7 @@ class Recording:
 
     def session_at(self, t_s: float) -> SessionMessage | None:
         """The session message in force at ``t_s`` [s] (None before the first, or outside a session)."""
-        times = [t for t, _ in self.sessions]
-        index = bisect.bisect_right(times, t_s) - 1
+        index = bisect.bisect_right(self.sessions, t_s, key=lambda entry: entry[0]) - 1
         return None if index < 0 else self.sessions[index][1]
 
     def event_label(self, event: EventMessage) -> str:
