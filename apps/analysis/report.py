@@ -20,14 +20,14 @@ from apps.analysis.tables import AXES, TargetRow
 FIGURES = (
     (
         "completion_time_per_participant",
-        "Completion time per target, per mode and participant (paper Fig. 4)",
+        "Completion time per target, per mode and participant (paper Fig. 3)",
     ),
-    ("tbd_translation", "TBD per target in translation [cm] (paper Fig. 5)"),
-    ("tbd_rotation", "TBD per target in rotation [rad] (paper Fig. 6)"),
-    ("questionnaires", "Questionnaire answers per mode (paper Fig. 7)"),
-    ("control_distribution", "Control distribution b(t), j(t) in dual mode (paper Fig. 8)"),
-    ("completion_time_per_trial", "Completion time per trial (paper Fig. 9)"),
-    ("body_usage", "Body usage b(tf) per dual trial (paper Fig. 10)"),
+    ("tbd_translation", "TBD per target in translation [cm] (paper Fig. 4)"),
+    ("tbd_rotation", "TBD per target in rotation [rad] (paper Fig. 5)"),
+    ("questionnaires", "Questionnaire answers per mode (paper Fig. 6)"),
+    ("control_distribution", "Control distribution b(t), j(t) in dual mode (paper Fig. 7)"),
+    ("completion_time_per_trial", "Completion time per trial (paper Fig. 8)"),
+    ("body_usage", "Body usage b(tf) per dual trial (paper Fig. 9)"),
 )
 PAPER_B_TF = {"Dual 1": (0.73, 0.72, 0.76), "Dual 2": (0.86, 0.85, 0.85)}
 PAPER_TRIAL_MEDIANS_S = {"Body 2": 5.4, "Dual 2": 6.3, "Joystick 3": 6.0}

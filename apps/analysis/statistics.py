@@ -57,7 +57,8 @@ class TestResult:
 
     @property
     def mark(self) -> str:
-        return significance_mark(self.p_corrected)
+        """The significance mark of a comparison (a normality test is no difference: none)."""
+        return significance_mark(self.p_corrected) if self.test == "mann-whitney-u" else ""
 
 
 def significance_mark(p: float) -> str:
