@@ -23,7 +23,7 @@ control:
     gamma: 0.02                   # share of the distance to a box face a point may close per tick
     body_boxes: []                # keep-out boxes in the body frame E_H, moving with it: [{min_m, max_m}] [m]
     max_iterations: 100           # solver iteration cap per tick
-    time_limit_s: 0.02            # a solve that takes longer is a failure and a controlled stop [s]
+    time_limit_s: 0.005           # a solve that takes longer (checked after it) is a failure and a stop [s]
 
 robot:
   model: gen3             # gen3 (Kinova Gen3 7-DOF) | jaco2 (Kinova Jaco 2 6-DOF)
@@ -147,3 +147,7 @@ session:                  # `bodylink session`: the paper's protocol for one par
   simulated_rest_s: 5.0            # loopback: the simulated experimenter's rest between trials [s]
   simulated_familiarisation_s: 20.0   # loopback: the simulated participant practises this long [s]
   simulated_gain_index: null       # loopback: the gain it keeps (null: a seeded choice)
+
+# The calibration files behind the {calibration: FILE} registrations above (none here), by key: the
+# loader writes them from the files, so that every recording keeps the evidence of its registrations.
+calibrations: {}

@@ -211,7 +211,7 @@ def register_points(
         raise RegistrationError(
             RegistrationProblem.RMS_OVER_THRESHOLD,
             f"RMS residual {1000 * result.rms_m:.3f} mm exceeds the threshold {1000 * max_rms_m:.3f} mm "
-            f"(worst {1000 * result.worst_m:.3f} mm at point {worst_index})",
+            f"(worst {1000 * result.worst_m:.3f} mm at point {worst_index + 1}, counted from 1)",
             result,
         )
     return result

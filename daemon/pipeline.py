@@ -128,6 +128,9 @@ class ControlPipeline:
         self.tick = 0
         self.display_errors = 0
         self.keep_out_tally = KeepOutTally()
+        # The QP servo places keep-out boxes from the body pose: the body is then an input of every
+        # mode (the gate's rules for a stale or lost body apply in joystick mode too).
+        self._body_boxes = config.control.solver == "qp" and bool(config.control.qp.body_boxes)
         self.task_errors = 0
         self.last_state: StateMessage | None = None
 
@@ -235,7 +238,7 @@ class ControlPipeline:
         self._apply_faults(now_s, sensed.robot_issue)
         self._apply_commands(now_s, frame, sensed.robot_issue, sensed.effector_pose_in_world)
         if self.supervisor.status == "armed":
-            stop_reason = input_stop_reason(self.mode, frame)
+            stop_reason = input_stop_reason(self.mode, frame, self._body_boxes)
             if stop_reason is not None:
                 self.supervisor.stop(stop_reason, now_s)
         reasons = (
@@ -246,8 +249,8 @@ class ControlPipeline:
         if status == "stopping":
             # Both read the inputs' ages against their deadlines: the ramp's aim and its last resort.
             body, joystick = self.config.inputs.body_age_limits, self.config.inputs.joystick_age_limits
-            stop_time_left_s = time_to_zero_deadline_s(self.mode, frame, body, joystick)
-            cut_reason = input_cut_reason(self.mode, frame, body, joystick)
+            stop_time_left_s = time_to_zero_deadline_s(self.mode, frame, body, joystick, self._body_boxes)
+            cut_reason = input_cut_reason(self.mode, frame, body, joystick, self._body_boxes)
         return Decision(status_before, status, reasons, stop_time_left_s, cut_reason)
 
     # 3. Control: the paper's law and the servo, while armed ---------------------------------------
@@ -336,7 +339,7 @@ class ControlPipeline:
         summary = TickSummary(self.supervisor.status, tuple(reasons), stop_reason, output.condition_number)
         joints = sensed.feedback.positions_rad
         keep_out = self.control_law.keep_out_view(joints, sensed.frame.body_pose_in_world)
-        if keep_out is not None:
+        if keep_out is not None and self.control_law.failure is None:  # the QP's own command
             self.keep_out_tally.count(decision.status, output.reasons)
         state = build_state(
             now_s, self.tick, self.mode, summary, sensed.frame, link_output, self._effector_position_shown,
@@ -439,7 +442,7 @@ class ControlPipeline:
         supervisor = self.supervisor
         if request.name == "arm":
             was_armed = supervisor.status == "armed"
-            problems = arm_problems(self.mode, frame, robot_issue, self._stop_button)
+            problems = arm_problems(self.mode, frame, robot_issue, self._stop_button, self._body_boxes)
             pose_finite = np.all(np.isfinite(effector_pose.position)) and np.all(
                 np.isfinite(effector_pose.rotation)
             )
@@ -484,7 +487,7 @@ class ControlPipeline:
         if self.supervisor.status == "armed":
             problems = [
                 p
-                for p in arm_problems(mode, frame, robot_issue, self._stop_button)
+                for p in arm_problems(mode, frame, robot_issue, self._stop_button, self._body_boxes)
                 if p != InputProblem.JOYSTICK_NOT_AT_REST
             ]
             if problems:

@@ -4,20 +4,25 @@ real NatNet decoder, the registration, the file; and its refusals. Simulated clo
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from adapters.base import RobotDescription
+from adapters.loopback.config import SimulatedBodyConfig
 from apps.calibrate import TRUE_MOTIVE_IN_WORLD
 from apps.calibration_rehearsal import collect_points
 from apps.cli import main
 from common.registration import RegistrationError, RegistrationProblem, register_points
 from common.rotations import RigidPose, matrix_to_axis_angle, quat_to_matrix
+from daemon.clock import SimulatedClock
 from daemon.config.calibration import load_calibration
-from daemon.config.loader import ConfigError, load_config
+from daemon.config.loader import ConfigError, load_config, parse_config
 from daemon.control.robot_model import RobotModel
+from daemon.replay.tape import read_tape
+from daemon.runtime import Daemon
 
 TRUE_POSE = (1.1, 0.4, -0.7, 0.0, 0.0, math.sin(0.4), math.cos(0.4))  # 46 deg about z
 CONFIG = """\
@@ -203,6 +208,38 @@ def test_the_daemon_uses_the_base_and_headset_calibrations_from_its_config(tmp_p
         fresh.effector_pose(q).position
     )
     np.testing.assert_allclose(model.effector_pose(q).position, expected, atol=1e-12)
+    # The files themselves go with the effective config, so every recording keeps them.
+    applied = config.calibrations
+    assert set(applied) == {"robot.base_pose_in_world", "inputs.body.headset_world_in_world"}
+    assert applied["robot.base_pose_in_world"].file == "base.yaml"
+    assert applied["robot.base_pose_in_world"].points == load_calibration(base_file).points
+    recording = tmp_path / "run.mcap"
+    recorded_config = config.model_copy(
+        update={"record": config.record.model_copy(update={"path": str(recording)})}
+    )
+    recorded_config = recorded_config.model_copy(
+        update={"inputs": recorded_config.inputs.model_copy(update={"body": SimulatedBodyConfig()})}
+    )  # the loopback body (no headset here); the base's file stays
+    recorded_config = parse_config(recorded_config.model_dump(mode="json") | {"calibrations": {
+        "robot.base_pose_in_world": applied["robot.base_pose_in_world"].model_dump(mode="json")
+    }})  # fmt: skip
+    with Daemon(recorded_config, SimulatedClock()) as daemon:
+        for k in range(3):
+            daemon.tick(k * 0.005)
+    run = read_tape(recording).run
+    stored = run["config"]["calibrations"]["robot.base_pose_in_world"]
+    assert (
+        stored["file"] == "base.yaml"
+        and stored["date"] == applied["robot.base_pose_in_world"].model_dump(mode="json")["date"]
+    )
+    assert run["calibration"]["robot.base_pose_in_world"] == base.model_dump(mode="json")
+    # An entry whose transform is not the one at its key (a hand edit, a leftover) is refused.
+    stale = config.model_dump(mode="json")
+    stale["robot"]["base_pose_in_world"] = {"position_m": [0.0, 0.0, 0.0], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}
+    with pytest.raises(
+        ConfigError, match=re.escape("calibrations.robot.base_pose_in_world: the file 'base.yaml' holds")
+    ):
+        parse_config(stale)
     swapped = tmp_path / "swapped.yaml"
     swapped.write_text("robot:\n  base_pose_in_world: {calibration: headset.yaml}\n", encoding="utf-8")
     with pytest.raises(ConfigError, match="registers headset_world_in_world, this key needs base_in_world"):

@@ -25,7 +25,11 @@ BODYLINK = Path(sys.executable).parent / "bodylink"
 BAD_CONFIGS: dict[str, tuple[str, list[str]]] = {
     "unknown_top_level_key": (
         "colour: blue\n",
-        ["colour: unknown key", "'blue'", "allowed here: control, inputs, loop, record, robot, safety"],
+        [
+            "colour: unknown key",
+            "'blue'",
+            "allowed here: calibrations, control, inputs, loop, record, robot, safety",
+        ],
     ),
     "unknown_nested_key": (
         "loop:\n  rat_hz: 100\n",

@@ -117,11 +117,13 @@ def test_a_still_body_box_is_the_fixed_box_at_its_place_and_no_arm_point_enters_
 
 # (b) A body coming at the arm: the arm points move away ----------------------------------------------
 def _run_moving_body(
-    velocity_m_s: FloatArray, yaw_rate_rad_s: float, ticks: int
-) -> tuple[list[float], FloatArray, FloatArray]:
+    velocity_m_s: FloatArray, yaw_rate_rad_s: float, ticks: int, sample_every: int = 1
+) -> tuple[list[float], FloatArray, FloatArray, list[FloatArray]]:
     """A box 10 cm in front of the effector, its body moving at ``velocity_m_s`` in W and turning at
-    ``yaw_rate_rad_s`` about its own z, the servo holding the effector at its start; the clearance on
-    every tick against the box where it is then, and the effector's first and last positions."""
+    ``yaw_rate_rad_s`` about its own z, the servo holding the effector at its start, the body's pose
+    sampled every ``sample_every`` ticks (held between, as a slower tracker's is); the clearance on
+    every tick against the box where it really is then, the effector's first and last positions, and
+    the commands."""
     start_body = RigidPose(BODY_AT, FACING)
     box = _in_body(WALL, start_body)
     servo = _servo(_config([box]))
@@ -134,26 +136,40 @@ def _run_moving_body(
         turn = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
         return RigidPose(BODY_AT + velocity_m_s * k * TICK_S, FACING @ turn)
 
-    clearances = []
+    clearances, commands = [], []
     for k in range(ticks):
         pose, jacobian = GEN3.effector_pose_and_jacobian(q)
-        result = servo.step(
-            pose, jacobian, effector.position, effector.rotation, q, command, TICK_S, body_at(k)
-        )
+        sampled = body_at(k - k % sample_every)
+        result = servo.step(pose, jacobian, effector.position, effector.rotation, q, command, TICK_S, sampled)
         assert isinstance(result, Solved), (k, result)
         command = result.joint_velocities_rad_s
+        commands.append(command)
         q = q + command * TICK_S
         clearances.append(_clearance(q, box, body_at(k + 1)))  # where the box is when the arm is there
-    return clearances, effector.position, GEN3.effector_pose(q).position
+    return clearances, effector.position, GEN3.effector_pose(q).position, commands
 
 
 @pytest.mark.slow  # a loopback run or many examples: out of the edit loop's tier
 def test_a_box_coming_at_the_effector_pushes_every_arm_point_away() -> None:
     # 3 cm/s toward the arm for 4 s: the box's grown face, 5 cm away at the start, sweeps 12 cm.
-    clearances, first, last = _run_moving_body(np.array([-0.03, 0.0, 0.0]), 0.0, 800)
+    clearances, first, last, _ = _run_moving_body(np.array([-0.03, 0.0, 0.0]), 0.0, 800)
     assert min(clearances) >= -1e-3
     assert first[0] - last[0] > 0.05  # the effector gave way along -x
     assert min(clearances) < 0.005  # and the box did reach it
+
+
+@pytest.mark.slow  # two loopback runs
+def test_a_tracker_slower_than_the_loop_moves_the_box_smoothly_and_never_into_the_arm() -> None:
+    """The same box coming at the arm, its body sampled every third tick (a 67 Hz tracker at 200 Hz):
+    the box's motion is taken between distinct poses (three ticks apart) and held between them, so
+    the arm gives way about as far as with a pose every tick, and never lets the box, where it really
+    is (up to two ticks ahead of its last sample), inside."""
+    velocity = np.array([-0.03, 0.0, 0.0])
+    every_tick = _run_moving_body(velocity, 0.0, 600)
+    every_third = _run_moving_body(velocity, 0.0, 600, sample_every=3)
+    assert min(every_third[0]) >= -1e-3
+    gave_way = every_third[1][0] - every_third[2][0], every_tick[1][0] - every_tick[2][0]
+    assert gave_way[0] > 0.03 and abs(gave_way[0] - gave_way[1]) < 0.005
 
 
 @pytest.mark.slow  # a loopback run or many examples: out of the edit loop's tier
@@ -165,7 +181,7 @@ def test_a_box_coming_at_the_effector_pushes_every_arm_point_away() -> None:
 def test_random_body_motions_never_bring_an_arm_point_inside(
     velocity: tuple[float, float, float], yaw_rate: float
 ) -> None:
-    clearances, _, _ = _run_moving_body(np.array(velocity), yaw_rate, 500)
+    clearances, _, _, _ = _run_moving_body(np.array(velocity), yaw_rate, 500)
     assert min(clearances) >= -1e-3
 
 
@@ -200,23 +216,47 @@ def test_with_body_boxes_and_no_body_pose_seen_the_servo_fails_body_box_unplaced
     assert controller.failure == LimitReason.BODY_BOX_UNPLACED and LimitReason.BODY_BOX_UNPLACED in reasons
 
 
-def test_arming_in_joystick_mode_with_body_boxes_and_no_body_is_a_controlled_stop() -> None:
+def _joystick_body_box_config() -> Config:
     box = _in_body(WALL, RigidPose(BODY_AT, FACING))
-    config = mode_config(
+    return mode_config(
         "joystick",
         control={"mode": "joystick", "solver": "qp", "qp": {**QP, "body_boxes": [
             {"min_m": box.min_m.tolist(), "max_m": box.max_m.tolist()}
         ]}},
     )  # fmt: skip
+
+
+def test_with_body_boxes_joystick_mode_refuses_to_arm_without_the_body() -> None:
+    """The body places the boxes, so it is an input of joystick mode too: no body, no arm."""
+    config = _joystick_body_box_config()
     pipeline, recorder = scripted_pipeline(config, ScriptedInputs(config, lambda t: None, at_rest))
     request = pipeline.request_arm("test")
     states = [pipeline.step(k * TICK_S) for k in range(100)]
-    assert request.reply is not None and request.reply.accepted  # the arm is allowed: joystick mode
-    # ... and its first tick, which cannot place the boxes, stops (at rest: at once) and latches.
-    assert LimitReason.BODY_BOX_UNPLACED in states[0].reasons
-    assert all(s.status == "disarmed" and s.stop_reason == LimitReason.BODY_BOX_UNPLACED for s in states)
-    assert f"latched:{LimitReason.BODY_BOX_UNPLACED}" in states[-1].reasons
+    assert request.reply is not None and not request.reply.accepted
+    assert request.reply.reason is not None and request.reply.reason.startswith("body_"), request.reply
+    assert all(s.status == "disarmed" for s in states)
     assert not np.any(recorder.commands())
+
+
+def test_with_body_boxes_a_body_lost_while_armed_in_joystick_mode_stops_the_arm() -> None:
+    """As in body mode: a body gone stale starts a controlled stop (its reason, body_stale), and the
+    boxes are never left where the person was while the arm goes on moving."""
+    config = _joystick_body_box_config()
+    push = np.array([0.0, 0.1, 0.0])
+
+    def body(t_s: float) -> RigidPose | None:
+        return RigidPose(BODY_AT, FACING) if t_s < 0.5 else None  # the tracking ends at 0.5 s
+
+    inputs = ScriptedInputs(config, body, lambda t: push if t > 0.1 else np.zeros(3))
+    pipeline, _ = scripted_pipeline(config, inputs)
+    for k in range(10):  # the body's guard acquires it first
+        pipeline.step(k * TICK_S)
+    states = [arm(pipeline, 10 * TICK_S)] + [pipeline.step(k * TICK_S) for k in range(11, 400)]
+    moving = [s for s in states if s.t < 0.5]
+    assert all(s.status == "armed" for s in moving) and np.any(moving[-1].joint_velocity_command)
+    stopped = next(s for s in states if s.status != "armed")
+    assert stopped.stop_reason == "body_stale" and 0.5 < stopped.t < 0.5 + 0.1  # its decelerate_s
+    assert states[-1].status == "disarmed" and not np.any(states[-1].joint_velocity_command)
 
 
 # (d) A loopback run: never inside the box where the body had it on that tick ---------------------------

@@ -89,6 +89,12 @@ class CalibrationFile(StrictModel):
         return self
 
 
+class AppliedCalibration(CalibrationFile):
+    """A calibration file as a config applied it: its content and the path the config named."""
+
+    file: str = Field(min_length=1, description="the file, as the config named it (relative to the config)")
+
+
 def calibration_from_registration(
     transform_name: TransformName,
     registration: RigidRegistration,
@@ -172,7 +178,10 @@ CALIBRATED_KEYS: tuple[tuple[tuple[str, ...], TransformName], ...] = (
 
 
 def expand_calibrations(data: Any, folder: Path, source: str) -> Any:
-    """A raw config with every ``{calibration: FILE}`` registration replaced by that file's transform.
+    """A raw config with every ``{calibration: FILE}`` registration replaced by that file's transform,
+    and the file itself under ``calibrations.<key>`` (an :class:`AppliedCalibration`: every recording
+    stores the effective config, so it keeps the date, the points and the residuals behind each
+    registration it ran with).
 
     ``FILE`` is relative to the config's ``folder``. Refused, naming the key, the file and why: a file
     that does not load (``load_calibration``'s own errors), one that registers another frame, and a
@@ -222,6 +231,9 @@ def expand_calibrations(data: Any, folder: Path, source: str) -> Any:
             )
             continue
         parent[path[-1]] = calibration.transform.model_dump(mode="json")
+        applied = data.setdefault("calibrations", {})
+        if isinstance(applied, dict):  # else: the config's own validation names the bad value
+            applied[key] = {**calibration.model_dump(mode="json"), "file": file}
     if problems:
         raise ConfigError(source, problems)
     return data

@@ -7,7 +7,7 @@ never silently falls back to a default.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -27,6 +27,7 @@ from common.config_base import StrictModel, TransformConfig
 
 # Adapter config models import only pydantic: choosing an adapter by name imports no vendor library.
 from common.vocabulary import ControlMode
+from daemon.config.calibration import CALIBRATED_KEYS, AppliedCalibration
 from daemon.config.record import RecordConfig
 from daemon.config.safety import AgeLimits, SafetyConfig, Vector3
 from daemon.config.session import BUTTON_LIMIT, SessionConfig
@@ -116,9 +117,10 @@ class QpConfig(StrictModel):
     )
     max_iterations: int = Field(100, ge=1, le=10000, description="solver iteration cap per tick")
     # The iteration caps bound a solve's time; this catches what they do not (a stalled machine).
-    # Four 200 Hz periods: a valid solve that merely ran long on a loaded PC does not stop the arm.
+    # ProxQP has no clock: the cap is checked once the solve returns, so it cannot interrupt one. One
+    # 200 Hz period: a command computed from inputs older than a tick is not sent.
     time_limit_s: float = Field(
-        0.02, gt=0.0, le=0.05, description="a solve that takes longer is a failure and a stop [s]"
+        0.005, gt=0.0, le=0.05, description="a solve that takes longer is a failure and a stop [s]"
     )
 
 
@@ -231,6 +233,16 @@ class ZenohConfig(StrictModel):
         return self
 
 
+def _same_transform(value: Any, transform: TransformConfig) -> bool:
+    """``value`` is ``transform`` to 1e-9 (a section may re-derive its transform's floats)."""
+    position_m, quat_xyzw = getattr(value, "position_m", None), getattr(value, "quat_xyzw", None)
+    if position_m is None or quat_xyzw is None:
+        return False
+    position = max(abs(a - b) for a, b in zip(position_m, transform.position_m, strict=True))
+    dot = abs(sum(a * b for a, b in zip(quat_xyzw, transform.quat_xyzw, strict=True)))
+    return bool(position <= 1e-9 and abs(1.0 - dot) <= 1e-9)  # q and -q are the same rotation
+
+
 class Config(StrictModel):
     """The whole daemon configuration (the defaults are the loopback backend)."""
 
@@ -244,6 +256,11 @@ class Config(StrictModel):
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
     record: RecordConfig = Field(default_factory=RecordConfig)
     session: SessionConfig = Field(default_factory=SessionConfig)
+    calibrations: dict[str, AppliedCalibration] = Field(
+        default_factory=dict,
+        description="the calibration files behind the {calibration: FILE} registrations, by key "
+        "(inputs.body.motive_in_world, ...): written by the loader, each with the transform at its key",
+    )
 
     @model_validator(mode="after")
     def _speeds_under_hard_caps(self) -> Config:
@@ -275,4 +292,22 @@ class Config(StrictModel):
                 f"{'; '.join(clashes)}: one press would issue both commands; session.buttons may use "
                 f"any button 0-{BUTTON_LIMIT} that safety.buttons leaves free (it uses {taken})"
             )
+        return self
+
+    @model_validator(mode="after")
+    def _calibrations_are_the_transforms_in_use(self) -> Config:
+        # A recording keeps these as the evidence behind its registrations: each must be the one at
+        # its key, never a leftover or a hand-written entry beside another transform.
+        keys = {".".join(path): name for path, name in CALIBRATED_KEYS}
+        for key, applied in self.calibrations.items():
+            if key not in keys:
+                raise ValueError(f"calibrations: {key!r} is not a calibrated key; allowed: {', '.join(keys)}")
+            value: Any = self
+            for part in key.split("."):
+                value = getattr(value, part, None)
+            if not _same_transform(value, applied.transform):
+                raise ValueError(
+                    f"calibrations.{key}: the file {applied.file!r} holds another transform than the one "
+                    f"at {key} ({value}); give the registration as {{calibration: FILE}}"
+                )
         return self

@@ -36,6 +36,8 @@ from common.linalg import solve_vector
 MAX_STEPS = 6  # guesses tried before the solver decides
 PRIMAL_TOLERANCE = 1e-10  # a constraint broken by less [rad/s, m/s] holds
 DUAL_TOLERANCE = 1e-9  # a multiplier above minus this is non-negative (multipliers here: ~1e-3)
+SOLVE_TOLERANCE = 1e-12  # the KKT system's residual a certified solve may leave
+FREE_BELOW = -1e19  # a row bound this low is a free row (ProxQP's -1e20 "no bound")
 
 
 class ActiveSetSolution(NamedTuple):
@@ -122,9 +124,11 @@ def solve_active_set(
     worst = int(violations.argmax())
     if violations[worst] <= PRIMAL_TOLERANCE:  # the free minimiser breaks nothing: it is the solution
         return ActiveSetSolution(free_minimiser, (), 1)
-    # The last tick's set (the active set rarely changes from one tick to the next); with none, the
-    # constraint the free minimiser breaks most. Each correction changes one constraint.
-    active = sorted(guess) if guess else [worst]
+    # The last tick's set (the active set rarely changes from one tick to the next), less the rows
+    # that are free this tick and with one end per joint; with none, the constraint the free
+    # minimiser breaks most. Each correction changes one constraint.
+    held = [index for index in guess if index < 2 * n or row_low[index - 2 * n] > FREE_BELOW]
+    active = _joined(n, [], held) if held else [worst]
     for step in range(1, MAX_STEPS + 1):
         if not active or len(active) > n:
             return None  # every constraint released (the free minimiser broke some), or too many
@@ -134,9 +138,11 @@ def solve_active_set(
         kkt[:n, :n] = hessian
         kkt[:n, n:] = matrix.T
         kkt[n:, :n] = matrix
+        right = np.concatenate((-gradient, rhs))
         with np.errstate(invalid="ignore", divide="ignore"):  # dependent rows: NaN, the solver decides
-            solution = solve_vector(kkt, np.concatenate((-gradient, rhs)))
-        if not np.isfinite(solution).all():
+            solution = solve_vector(kkt, right)
+        # The certificate rests on the solve: a nearly dependent set can give a finite but wrong one.
+        if not np.abs(kkt @ solution - right).max() <= SOLVE_TOLERANCE:  # NaN fails too
             return None
         x, multipliers = solution[:n], -solution[n:]
         violations = _violations(x, low, high, rows, row_low)

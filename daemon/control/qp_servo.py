@@ -197,10 +197,13 @@ class QpServo:
             settings.activation_distance_m,
             settings.gamma,
         )
-        # The body pose that places the body boxes (the last seen since the arm) and the one of the
-        # tick before (the boxes' own motion between the two is part of their rows).
+        # The body pose that places the body boxes (the newest seen since the arm), how long ago it came
+        # [s], and the boxes' own motion: the distinct pose before it and the time between the two
+        # (a source slower than the loop repeats a pose between its samples: the motion is held, not
+        # zero on the repeats and a burst on the next sample).
         self._body_pose_in_world: RigidPose | None = None
-        self._previous_body_pose_in_world: RigidPose | None = None
+        self._since_body_pose_s = 0.0
+        self._body_motion: tuple[RigidPose, float] | None = None
         self._start_rad = model.start_joint_positions_rad
         self._continuous = model.continuous_joints
         # Time to stop a joint from its speed cap at the acceleration limit: the joint limit damper's
@@ -269,7 +272,8 @@ class QpServo:
         self._restart_solver()
         self._active_guess = ()
         self._body_pose_in_world = None
-        self._previous_body_pose_in_world = None
+        self._since_body_pose_s = 0.0
+        self._body_motion = None
 
     def _restart_solver(self) -> None:
         self._solver = self._new_solver()
@@ -291,13 +295,10 @@ class QpServo:
         at ``body_pose_in_world`` (T_{W -> E_H}; None: not seen this tick)."""
         settings, limits = self._settings, self._limits
         dt = dt_s if dt_s > 0.0 else settings.nominal_dt_s
-        previous_body = self._previous_body_pose_in_world
         if self._keep_out.has_body_boxes:
-            if body_pose_in_world is not None:
-                self._body_pose_in_world = body_pose_in_world
+            self._see_body(body_pose_in_world, max(dt_s, 0.0))
             if self._body_pose_in_world is None:
                 return Failed(LimitReason.BODY_BOX_UNPLACED)
-            self._previous_body_pose_in_world = self._body_pose_in_world
         twist = pose_error_twist(
             effector_pose_in_world, desired_position_in_world, desired_rotation_in_world, settings.gain_per_s
         )
@@ -326,7 +327,8 @@ class QpServo:
         low = np.minimum(np.maximum(previous_command_rad_s - step, safe_low), safe_high)
         high = np.minimum(np.maximum(previous_command_rad_s + step, safe_low), safe_high)
 
-        rows, row_low, row_faces = self._box_rows(joint_positions_rad, dt, previous_body, max(dt_s, 0.0))
+        previous_body, between_s = self._body_motion if self._body_motion is not None else (None, 0.0)
+        rows, row_low, row_faces = self._box_rows(joint_positions_rad, dt, previous_body, between_s)
         if rows.shape[0]:
             nearest = np.minimum(np.maximum(previous_command_rad_s, low), high)
             if (row_low - rows @ nearest).max() > _ACTIVE_TOLERANCE:
@@ -361,6 +363,23 @@ class QpServo:
         else:
             self._active_guess = ()
         return solved
+
+    def _see_body(self, body_pose_in_world: RigidPose | None, dt_s: float) -> None:
+        """Take this tick's body pose (None: not seen) ``dt_s`` [s] after the previous tick."""
+        self._since_body_pose_s += dt_s
+        newest = self._body_pose_in_world
+        if body_pose_in_world is None or (
+            newest is not None
+            and body_pose_in_world.position.tobytes() == newest.position.tobytes()
+            and body_pose_in_world.rotation.tobytes() == newest.rotation.tobytes()
+        ):
+            return  # nothing new: the boxes stay placed by the newest pose, their motion held
+        if newest is not None and self._since_body_pose_s > 0.0:
+            self._body_motion = (newest, self._since_body_pose_s)
+        else:  # the first pose since the arm: the boxes are still
+            self._body_motion = None
+        self._body_pose_in_world = body_pose_in_world
+        self._since_body_pose_s = 0.0
 
     def _box_rows(
         self,

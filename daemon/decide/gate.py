@@ -11,7 +11,9 @@
 
 Which inputs matter depends on the mode: joystick mode does not need the body, body mode does not
 need the joystick (but arming still wants it at rest, so a hand resting on it cannot start a
-motion).
+motion). The body also matters in every mode when it places keep-out boxes (``body_boxes``: the QP
+servo's ``control.qp.body_boxes``): a box where the person was, not where they are, keeps nobody safe,
+so a stale or lost body stops the arm then as it does in body mode.
 """
 
 from __future__ import annotations
@@ -61,7 +63,11 @@ def robot_problem(feedback: JointFeedback | None, now_s: float, timeout_s: float
 
 
 def arm_problems(
-    mode: ControlMode, frame: InputFrame, robot: str | None, stop_button: bool = False
+    mode: ControlMode,
+    frame: InputFrame,
+    robot: str | None,
+    stop_button: bool = False,
+    body_boxes: bool = False,
 ) -> list[str]:
     """Every reason against arming now, the most important first; empty when arming may proceed.
 
@@ -69,12 +75,13 @@ def arm_problems(
         stop_button: a joystick button is configured as the stop (``safety.buttons.stop``): then the
             joystick must be healthy in every mode, since a stop button on a device that never spoke or
             was unplugged is a stop nobody can press (body mode included, where it drives nothing).
+        body_boxes: the body places keep-out boxes: it must be usable in every mode.
     """
     problems: list[str] = []
     if robot is not None:
         problems.append(robot)
     body_problem = frame.body_problem
-    if USES_BODY[mode] and body_problem is not None:
+    if (USES_BODY[mode] or body_boxes) and body_problem is not None:
         problems.append(body_problem)
     joystick = frame.joystick
     if (USES_JOYSTICK[mode] or stop_button) and joystick.state == "unhealthy":
@@ -84,9 +91,12 @@ def arm_problems(
     return problems
 
 
-def input_stop_reason(mode: ControlMode, frame: InputFrame) -> str | None:
-    """While armed: the input problem that starts a controlled stop, or None."""
-    if USES_BODY[mode] and (frame.body_health in UNTRUSTED_BODY_HEALTH or frame.body.state != "fresh"):
+def input_stop_reason(mode: ControlMode, frame: InputFrame, body_boxes: bool = False) -> str | None:
+    """While armed: the input problem that starts a controlled stop, or None (``body_boxes``: the body
+    places keep-out boxes, so it counts in every mode)."""
+    if (USES_BODY[mode] or body_boxes) and (
+        frame.body_health in UNTRUSTED_BODY_HEALTH or frame.body.state != "fresh"
+    ):
         return _body_reason(frame)
     if USES_JOYSTICK[mode] and frame.joystick.state in _STOPPING_JOYSTICK_STATES:
         return frame.joystick_problem
@@ -94,14 +104,18 @@ def input_stop_reason(mode: ControlMode, frame: InputFrame) -> str | None:
 
 
 def input_cut_reason(
-    mode: ControlMode, frame: InputFrame, body_limits: AgeLimits, joystick_limits: AgeLimits
+    mode: ControlMode,
+    frame: InputFrame,
+    body_limits: AgeLimits,
+    joystick_limits: AgeLimits,
+    body_boxes: bool = False,
 ) -> str | None:
     """A source older than its ``zero_s``: the command must be exactly zero now, ramp or not.
 
     Judged by age alone (:func:`aged_inputs`), so a stop that starts for another reason (a
     re-localised headset, an unplugged joystick) still ramps.
     """
-    for source, age_s, limits in aged_inputs(mode, frame, body_limits, joystick_limits):
+    for source, age_s, limits in aged_inputs(mode, frame, body_limits, joystick_limits, body_boxes):
         if age_s is None or not age_s <= limits.zero_s:  # no sample, or a NaN age: cut now
             if source == "body":
                 return _body_reason(frame)
@@ -114,13 +128,17 @@ def input_cut_reason(
 
 
 def aged_inputs(
-    mode: ControlMode, frame: InputFrame, body_limits: AgeLimits, joystick_limits: AgeLimits
+    mode: ControlMode,
+    frame: InputFrame,
+    body_limits: AgeLimits,
+    joystick_limits: AgeLimits,
+    body_boxes: bool = False,
 ) -> list[tuple[Literal["body", "joystick"], float | None, AgeLimits]]:
     """The inputs of ``mode`` whose age can cut the command, as ``(source, age_s, limits)``: the body
-    by the age of its last good sample [s], the joystick only while its last value is not at rest
-    (a joystick at rest may be silent)."""
+    by the age of its last good sample [s] (in every mode when it places ``body_boxes``), the
+    joystick only while its last value is not at rest (a joystick at rest may be silent)."""
     aged: list[tuple[Literal["body", "joystick"], float | None, AgeLimits]] = []
-    if USES_BODY[mode]:
+    if USES_BODY[mode] or body_boxes:
         aged.append(("body", frame.body.age_s, body_limits))
     joystick = frame.joystick
     if USES_JOYSTICK[mode] and not joystick.raw_at_rest:

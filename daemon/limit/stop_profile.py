@@ -78,7 +78,11 @@ def _time_left_s(age_s: float | None, limits: AgeLimits) -> float | None:
 
 
 def time_to_zero_deadline_s(
-    mode: ControlMode, frame: InputFrame, body_limits: AgeLimits, joystick_limits: AgeLimits
+    mode: ControlMode,
+    frame: InputFrame,
+    body_limits: AgeLimits,
+    joystick_limits: AgeLimits,
+    body_boxes: bool = False,
 ) -> float | None:
     """Time from this tick to the nearest zero deadline of an input the mode uses [s], None if none.
 
@@ -88,7 +92,7 @@ def time_to_zero_deadline_s(
     """
     candidates = [
         left
-        for _, age_s, limits in aged_inputs(mode, frame, body_limits, joystick_limits)
+        for _, age_s, limits in aged_inputs(mode, frame, body_limits, joystick_limits, body_boxes)
         if (left := _time_left_s(age_s, limits)) is not None
     ]
     return min(candidates) if candidates else None

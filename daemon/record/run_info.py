@@ -54,13 +54,16 @@ def machine() -> dict[str, str]:
 
 
 def calibration(config: Config) -> dict[str, Any]:
-    """Every frame registration of the input sources: ``<slot>.<key>`` for each ``*_in_world`` key."""
+    """Every frame registration in use: ``<slot>.<key>`` for each ``*_in_world`` key of the input
+    sources, and ``robot.base_pose_in_world`` (the files behind them are in the effective config's
+    ``calibrations``)."""
     found: dict[str, Any] = {}
     inputs = config.inputs.model_dump(mode="json")
     for slot in ("body", "joystick", "joystick_mapping"):
         for key, value in (inputs.get(slot) or {}).items():
             if key.endswith("_in_world"):
                 found[f"{slot}.{key}"] = value
+    found["robot.base_pose_in_world"] = config.robot.base_pose_in_world.model_dump(mode="json")
     return found
 
 
