@@ -105,7 +105,7 @@ def test_a_point_inside_two_opposed_grown_faces_is_a_failure_with_its_reason() -
     pose, jacobian = model.effector_pose_and_jacobian(q)
     result = servo.step(pose, jacobian, pose.position, pose.rotation, q, np.zeros(model.joint_count), TICK_S)
     assert isinstance(result, Failed), result
-    assert result.reason in (LimitReason.QP_INFEASIBLE, LimitReason.QP_MAX_ITERATIONS)
+    assert result.reason == LimitReason.QP_INFEASIBLE  # an iterate left outside the rows at the cap
     assert parse_reason(result.reason) == (result.reason, None)  # a word of the vocabulary
 
     # Through the law: a zero command, the reason appended and kept for the pipeline.
@@ -115,6 +115,44 @@ def test_a_point_inside_two_opposed_grown_faces_is_a_failure_with_its_reason() -
     frame = ScriptedInputs(config, lambda t: None, at_rest).read(0.0)
     _, raw = controller.step(frame, pose, jacobian, q, TICK_S, reasons)
     assert not raw.any() and result.reason in reasons and controller.failure == result.reason
+
+    # Through the daemon's tick: the arm is accepted, its first armed tick cannot solve, and that is a
+    # controlled stop with the QP's reason, latched; no motion is ever commanded.
+    config = mode_config(
+        "joystick",
+        control={"mode": "joystick", "solver": "qp", "qp": {**QP, "gamma": 1.0,
+                 "arm_points": [{"frame": "end_effector_link", "radius_m": 0.05}]}},
+        safety={"keep_out_boxes_in_world": boxes},
+    )  # fmt: skip
+    pipeline, recorder = scripted_pipeline(config, ScriptedInputs(config, lambda t: None, at_rest))
+    request = pipeline.request_arm("test")
+    states = [pipeline.step(k * TICK_S) for k in range(40)]
+    assert request.reply is not None and request.reply.accepted
+    assert LimitReason.QP_INFEASIBLE in states[0].reasons  # the arm's own tick (at rest: stopped at once)
+    assert all(s.status == "disarmed" and s.stop_reason == LimitReason.QP_INFEASIBLE for s in states)
+    assert f"latched:{LimitReason.QP_INFEASIBLE}" in states[-1].reasons
+    assert not np.any(recorder.commands())
+
+
+def test_a_solve_longer_than_its_time_limit_is_a_failure_with_its_reason() -> None:
+    """The same problem with a time cap no solve can meet (1 ns): ``qp_time_limit``, not a command
+    computed too late."""
+    model = RobotModel("gen3")
+    x, y, z = model.effector_pose(model.start_joint_positions_rad).position.tolist()
+    boxes = [
+        {"min_m": [x - 0.2, y - 0.2, z - 0.2], "max_m": [x - 0.02, y + 0.2, z + 0.2]},
+        {"min_m": [x + 0.02, y - 0.2, z - 0.2], "max_m": [x + 0.2, y + 0.2, z + 0.2]},
+    ]
+    qp = {
+        "gamma": 1.0,
+        "time_limit_s": 1e-9,
+        "arm_points": [{"frame": "end_effector_link", "radius_m": 0.05}],
+    }
+    servo = _servo(_config(qp, boxes), model)
+    q = model.start_joint_positions_rad
+    pose, jacobian = model.effector_pose_and_jacobian(q)
+    result = servo.step(pose, jacobian, pose.position, pose.rotation, q, np.zeros(model.joint_count), TICK_S)
+    assert result == Failed(LimitReason.QP_TIME_LIMIT)
 
 
 def test_non_finite_inputs_are_a_failure_not_an_exception() -> None:
