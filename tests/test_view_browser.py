@@ -10,7 +10,6 @@ import re
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -35,17 +34,23 @@ RECORDING = Path(__file__).parent / "recordings" / "body-gen3.mcap"
 SCENE_TIMEOUT_S = 40.0  # software WebGL on a loaded two-core machine: the first frame takes seconds
 MIN_PIXELS = 4
 DISPLAY_RATE_HZ = 10.0  # what the page must follow: less than a person's 30 Hz, on a CPU shared with WebGL
-# The arm and the target left of the page's centre: the GUI panel covers the right third.
-CLOSE_CAMERA_POSITION = (0.8, -1.2, 0.8)
-CLOSE_CAMERA_LOOK_AT = (0.8, 0.0, 0.4)
+# Behind the arm's right, above, at about 1.3 m from the effector: the points of the targets' sphere
+# apart on the screen, and left of the page's centre (the GUI panel covers the right third).
+CLOSE_CAMERA_POSITION = (0.0, -1.0, 1.0)
+CLOSE_CAMERA_LOOK_AT = (0.8, 0.1, 0.4)
+
+
+Where = dict[str, tuple[tuple[float, float], float, tuple[int, int, int]]]
+"""Per object: its pixel (column, row) on the page, its radius there [px] and its colour."""
 
 
 class _Running:
-    """A viewer's display loop on a thread, which a test can hold still for a screenshot."""
+    """A viewer's display loop on a thread, which a test can freeze on a scene for a screenshot."""
 
     def __init__(self, viewer: Viewer) -> None:
         self.viewer = viewer
-        self.held = threading.Event()
+        self.frozen = threading.Event()
+        self.freeze_on: Callable[[Scene], bool] = lambda scene: False
         self._stop = threading.Event()
         self._thread = threading.Thread(
             target=display_loop, args=(self._frame, self._stop, DISPLAY_RATE_HZ), daemon=True
@@ -53,8 +58,12 @@ class _Running:
         self._thread.start()
 
     def _frame(self) -> None:
-        if not self.held.is_set():
-            self.viewer.frame()
+        if self.frozen.is_set():
+            return
+        self.viewer.frame()
+        scene = self.viewer.view.last_scene
+        if scene is not None and self.freeze_on(scene):
+            self.frozen.set()
 
     def close(self) -> None:
         self._stop.set()
@@ -81,74 +90,92 @@ def _looked_for(scene: Scene) -> dict[str, tuple[Any, float, tuple[int, int, int
     }
 
 
-def _found(page: Any, running: _Running) -> set[str]:
-    """Holds the scene still and takes a screenshot: the objects with enough pixels of their colour
-    around the point where the page's camera shows them. Of two objects that cover one another on the
-    screen (the desired point sits in the effector after an arm, on the target once reached) the
-    smaller is not looked for."""
-    running.held.set()
-    try:
-        time.sleep(0.4)  # the last frame reaches the page and is rendered
-        scene = running.viewer.view.last_scene
-        clients = list(running.viewer.view.server.get_clients().values())
-        if (
-            scene is None
-            or not clients
-            or "/link" not in scene.names()
-            or "/target/tolerance" not in scene.names()
-        ):
-            return set()
-        camera, width, height = clients[0].camera, VIEWPORT["width"], VIEWPORT["height"]
-        focal_px = (height / 2.0) / np.tan(camera.fov / 2.0)
-        where = {}
-        covered: set[str] = set()
-        for name, (point, radius_m, rgb) in _looked_for(scene).items():
-            pixel = project(camera, point, width, height)
-            if pixel is None:
-                return set()
-            distance_m = float(np.linalg.norm(np.subtract(point, camera.position)))
-            where[name] = (pixel, focal_px * radius_m / distance_m, rgb)
-        names = list(where)
-        for i, a in enumerate(names):
-            for b in names[i + 1 :]:
-                (pa, ra, _), (pb, rb, _) = where[a], where[b]
-                if np.hypot(pa[0] - pb[0], pa[1] - pb[1]) < ra + rb + 3.0:
-                    covered.add(a if ra < rb else b)
-        image = screenshot(page)
-        counts = {
-            name: pixels_of_hue(image, pixel, rgb, radius_px=max(2, int(radius_px)))
-            for name, (pixel, radius_px, rgb) in where.items()
-            if name not in covered
-        }
-        return {name for name, count in counts.items() if count >= MIN_PIXELS}
-    finally:
-        running.held.clear()
+def _where(running: _Running, scene: Scene) -> Where | None:
+    """Where the page's camera shows the objects of ``scene``; None before it can (no page, no link)."""
+    clients = list(running.viewer.view.server.get_clients().values())
+    if not clients or not {"/link", "/target/tolerance"} <= scene.names():
+        return None
+    camera, width, height = clients[0].camera, VIEWPORT["width"], VIEWPORT["height"]
+    focal_px = (height / 2.0) / np.tan(camera.fov / 2.0)
+    where: Where = {}
+    for name, (point, radius_m, rgb) in _looked_for(scene).items():
+        pixel = project(camera, point, width, height)
+        if pixel is None:
+            return None
+        where[name] = (
+            pixel,
+            focal_px * radius_m / float(np.linalg.norm(np.subtract(point, camera.position))),
+            rgb,
+        )
+    return where
 
 
-def _look_closer(running: _Running) -> None:
-    """The page's camera nearer the arm and the target (the default frames the participant too)."""
-    wait_until(lambda: bool(running.viewer.view.server.get_clients()), "the page connected", timeout_s=20.0)
-    camera = next(iter(running.viewer.view.server.get_clients().values())).camera
-    camera.position, camera.look_at = CLOSE_CAMERA_POSITION, CLOSE_CAMERA_LOOK_AT
-    wait_until(
-        lambda: np.allclose(camera.position, CLOSE_CAMERA_POSITION, atol=1e-3), "the page's camera moved"
-    )
+def _covered(where: Where) -> set[str]:
+    """Of two objects that overlap on the screen (the desired point sits in the effector after an arm,
+    on the target once reached), the smaller one."""
+    covered: set[str] = set()
+    names = list(where)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            (pa, ra, _), (pb, rb, _) = where[a], where[b]
+            if np.hypot(pa[0] - pb[0], pa[1] - pb[1]) < ra + rb + 3.0:
+                covered.add(a if ra < rb else b)
+    return covered
 
 
 def _wait_for_the_scene(page: Any, running: _Running, path: Path, expected: set[str]) -> None:
-    """Wait until each of the ``expected`` objects was seen in its colour in one screenshot or
-    another (a live scene moves: the desired point leaves the effector when the participant moves)."""
-    seen: set[str] = set()
+    """Freeze the view on the first scene in which the ``expected`` objects are apart on the screen,
+    and wait until the page shows each of them in its colour where the camera puts it."""
+    running.freeze_on = lambda scene: (w := _where(running, scene)) is not None and not expected & _covered(w)
+    running.frozen.clear()
+    wait_until(running.frozen.is_set, "a scene with its objects apart", timeout_s=SCENE_TIMEOUT_S)
+    scene = running.viewer.view.last_scene
+    assert scene is not None
+    missing: dict[str, int] = {}
 
     def drawn() -> bool:
-        seen.update(_found(page, running))
-        return seen >= expected
+        now = _where(running, scene)  # the page's camera now (it reports every move)
+        missing.clear()
+        if now is None or expected & _covered(now):
+            missing.update({"not on the screen, or covered": 0})
+            return False
+        image = screenshot(page)
+        counts = {
+            name: pixels_of_hue(image, now[name][0], now[name][2], max(2, int(now[name][1])))
+            for name in expected
+        }
+        missing.update({name: count for name, count in counts.items() if count < MIN_PIXELS})
+        return not missing
 
     try:
         wait_until(drawn, "the scene in the page", timeout_s=SCENE_TIMEOUT_S, poll_s=0.2)
     except AssertionError:
         page.screenshot(path=str(path))
-        raise AssertionError(f"never seen in their colours: {expected - seen} (screenshot {path})") from None
+        raise AssertionError(f"not in their colours: {missing} (screenshot {path})") from None
+    finally:
+        running.freeze_on = lambda scene: False
+        running.frozen.clear()
+
+
+def _look_closer(running: _Running) -> None:
+    """The page's camera nearer the arm and the target (the default frames the participant too), once
+    the page reported its own camera (else its first report would put the default one back)."""
+    wait_until(lambda: bool(running.viewer.view.server.get_clients()), "the page connected", timeout_s=20.0)
+    camera = next(iter(running.viewer.view.server.get_clients().values())).camera
+
+    def reported() -> float:
+        try:
+            return float(camera.update_timestamp)
+        except AssertionError:  # viser's way of saying: no report yet
+            return 0.0
+
+    wait_until(lambda: reported() > 0.0, "the page's camera", timeout_s=20.0)
+    asked_s = reported()
+    camera.position, camera.look_at = CLOSE_CAMERA_POSITION, CLOSE_CAMERA_LOOK_AT
+    wait_until(
+        lambda: reported() > asked_s and np.allclose(camera.position, CLOSE_CAMERA_POSITION, atol=1e-3),
+        "the page's camera moved", timeout_s=20.0,
+    )  # fmt: skip
 
 
 def _daemon_config(folder: Path) -> Path:
@@ -216,6 +243,9 @@ def test_the_live_page_draws_the_scene_and_its_stop_button_stops_the_daemon(daem
                 page, running, tmp_path / "live.png", {"effector", "desired", "target", "link", "robot"}
             )
             wait_until(lambda: "status: armed" in page.inner_text("body"), "the status in the page")
+            # 100 Hz of states, 10 Hz of frames: the page says how many it did not draw.
+            not_drawn = re.search(r"states not drawn: (\d+)", page.inner_text("body"))
+            assert not_drawn is not None and int(not_drawn.group(1)) > 0
             page.get_by_role("button", name="stop").click()
             stopped = _state_when(
                 config, lambda s: s.status in ("stopping", "disarmed") and s.stop_reason is not None,

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from kit.realtime import free_port
 
 from apps.cli import main
 from apps.view.cli import live_config
@@ -194,3 +195,10 @@ def test_the_session_message_shown_is_the_last_one_before_the_moment() -> None:
     assert recording.session_at(0.5) is None
     assert recording.session_at(1.0) is rest and recording.session_at(1.99) is rest
     assert recording.session_at(2.0) is trial and recording.session_at(99.0) is trial
+
+
+@pytest.mark.realtime  # a Zenoh session's connection refused on a loopback port
+def test_no_daemon_at_the_endpoint_fails_the_live_view_naming_it(capsys: pytest.CaptureFixture[str]) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    assert main(["view", "--connect", endpoint, "--port", str(free_port())]) == 1
+    assert f"the viewer cannot reach a daemon at {endpoint}: Unable to connect" in capsys.readouterr().err

@@ -86,8 +86,9 @@ class LiveFeed:
         try:
             self._zenoh: Any = zenoh_module.open(client_zenoh_config(zenoh))
         except Exception as error:  # zenoh.ZError: "Unable to connect to any of [...]"
-            endpoints = list(zenoh.listen or zenoh.connect)
-            raise ZenohError(f"the viewer cannot reach a daemon at {endpoints}: {error}") from None
+            endpoints = ", ".join(zenoh.listen or zenoh.connect)
+            reason = str(error).split("  at ")[0]  # without the place in Zenoh's own sources
+            raise ZenohError(f"the viewer cannot reach a daemon at {endpoints}: {reason}") from None
         self._subscribers: list[Any] = [
             self._zenoh.declare_subscriber(keys.state, self._keeper(self._state)),
             self._zenoh.declare_subscriber(keys.session, self._keeper(self._session_message)),
