@@ -83,6 +83,7 @@ zenoh:
   connect: []
   multicast_scouting: false
   state_rate_hz: null     # null: publish bodylink/state every tick
+  display_rate_hz: 30.0   # bodylink/state/display, the viewers' copy of the state [Hz]; null: none
   security:               # off: loopback only. To open the daemon to the headset's network, see
     user: null            # config.lab.yaml and the README ("Who may command the robot").
     password_file: null

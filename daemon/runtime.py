@@ -115,6 +115,7 @@ class Daemon:
         self._immediate_tick_done = False
         self.model = RobotModel.from_config(config.robot)
         self.publisher: StatePublisher | None = None
+        self.display_publisher: StatePublisher | None = None
         self.recorder: Recorder | None = None
         self._transitions_seen = 0
         self._stalls_ended_seen = 0
@@ -214,6 +215,12 @@ class Daemon:
             self.publisher = StatePublisher(self.zenoh_session(), self.keys, config.zenoh.state_rate_hz)
             self._stack.callback(self.publisher.close)
             self.pipeline.displays.append(self.publisher.show)
+            if config.zenoh.display_rate_hz is not None:
+                self.display_publisher = StatePublisher(
+                    self.zenoh_session(), self.keys, config.zenoh.display_rate_hz, self.keys.state_display
+                )
+                self._stack.callback(self.display_publisher.close)
+                self.pipeline.displays.append(self.display_publisher.show)
             from daemon.commands.zenoh_server import CommandServer
 
             server = CommandServer(self.zenoh_session(), self.keys, self.commands)

@@ -30,6 +30,12 @@ class Keys:
         return f"{self.prefix}/state"
 
     @property
+    def state_display(self) -> str:
+        """The same state messages at a display's rate (``zenoh.display_rate_hz``): what a viewer
+        subscribes to, so that drawing the scene costs the daemon a few puts a second, not one a tick."""
+        return f"{self.prefix}/state/display"
+
+    @property
     def session(self) -> str:
         """A study session's progress, one JSON message per change (``protocol.session.SessionMessage``)."""
         return f"{self.prefix}/session"

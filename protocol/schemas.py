@@ -29,6 +29,11 @@ def message_schemas(prefix: str = "bodylink") -> dict[str, dict[str, Any]]:
             "direction": "daemon -> headset, viewers",
             "schema": StateMessage.model_json_schema(),
         },
+        "state_display": {
+            "key": keys.state_display,
+            "direction": "daemon -> viewers (the state at zenoh.display_rate_hz)",
+            "schema": StateMessage.model_json_schema(),
+        },
         "session": {
             "key": keys.session,
             "direction": "daemon -> headset, experimenter (a study session: at every change)",

@@ -74,15 +74,18 @@ class StreamRun:
         return [(a, b) for a, b in itertools.pairwise(self.messages) if b.seq == a.seq + 1]
 
 
-def stream_run(mode: str, state_rate_hz: float | None = None, duration_s: float = RUN_S) -> StreamRun:
-    """Run a daemon for ``duration_s`` of simulated time and collect its state stream."""
+def stream_run(
+    mode: str,
+    state_rate_hz: float | None = None,
+    duration_s: float = RUN_S,
+    display_rate_hz: float | None = None,
+) -> StreamRun:
+    """Run a daemon for ``duration_s`` of simulated time and collect its state stream (with a
+    ``display_rate_hz``: the viewers' copy, ``<prefix>/state/display``, instead)."""
     endpoint = loopback_endpoint()
+    zenoh_section = {"listen": [endpoint], "state_rate_hz": state_rate_hz, "display_rate_hz": display_rate_hz}
     config = parse_config(
-        {
-            "loop": {"rate_hz": RATE_HZ},
-            "control": {"mode": mode},
-            "zenoh": {"listen": [endpoint], "state_rate_hz": state_rate_hz},
-        },
+        {"loop": {"rate_hz": RATE_HZ}, "control": {"mode": mode}, "zenoh": zenoh_section},
         f"<{mode} test config>",
     )
     payloads: list[bytes] = []
@@ -103,8 +106,9 @@ def stream_run(mode: str, state_rate_hz: float | None = None, duration_s: float 
     shown: list[StateMessage] = []
     with Daemon(config, SimulatedClock()) as daemon:
         daemon.pipeline.displays.append(shown.append)
-        publisher = daemon.publisher
+        publisher = daemon.publisher if display_rate_hz is None else daemon.display_publisher
         assert publisher is not None
+        key = daemon.keys.state if display_rate_hz is None else daemon.keys.state_display
 
         published_seqs: list[int] = []
 
@@ -127,7 +131,7 @@ def stream_run(mode: str, state_rate_hz: float | None = None, duration_s: float 
 
         session = zenoh.open(hermetic_config(connect=[endpoint]))
         try:
-            subscriber = session.declare_subscriber(daemon.keys.state, on_sample)
+            subscriber = session.declare_subscriber(key, on_sample)
             # The run takes well under a second of wall time: start it only once the daemon's
             # publisher knows about the subscriber, or the whole stream could go to nobody.
             wait_until(lambda: bool(publisher._publisher.matching_status.matching), "a matching subscriber")
@@ -329,6 +333,17 @@ def test_dual_mode_grows_the_link_by_the_joystick_velocity_in_the_body_frame(dua
 
 
 # --- decimation -----------------------------------------------------------------------------------
+
+
+def test_the_viewers_copy_comes_at_the_display_rate() -> None:
+    """``<prefix>/state/display`` at ``display_rate_hz`` (50 Hz on a 200 Hz loop: every fourth tick),
+    the very messages of the state on those ticks."""
+    run = stream_run("dual", duration_s=2.0, display_rate_hz=50.0)
+    assert run.published == math.ceil(run.ticks / 4)
+    assert len(run.messages) >= 0.9 * run.published
+    assert all(m.seq % 4 == 0 for m in run.messages)
+    by_seq = {state.seq: state for state in run.shown}
+    assert all(message == by_seq[message.seq] for message in run.messages)
 
 
 def test_state_rate_decimates_to_every_fourth_tick() -> None:

@@ -66,7 +66,10 @@ class _Newest:
 
 
 class LiveFeed:
-    """Subscribes to ``<prefix>/state`` and ``<prefix>/session`` of the daemon that ``zenoh`` names.
+    """Subscribes to the state and ``<prefix>/session`` of the daemon that ``zenoh`` names: the state
+    on ``<prefix>/state/display``, the daemon's copy at the display's rate (``zenoh.display_rate_hz``),
+    so that a viewer costs the daemon a few puts a second; on ``<prefix>/state`` if the daemon
+    publishes no display copy (``display_rate_hz: null``).
 
     Args:
         zenoh: the daemon's Zenoh config (prefix, endpoints, this client's credentials).
@@ -90,7 +93,9 @@ class LiveFeed:
             reason = str(error).split("  at ")[0]  # without the place in Zenoh's own sources
             raise ZenohError(f"the viewer cannot reach a daemon at {endpoints}: {reason}") from None
         self._subscribers: list[Any] = [
-            self._zenoh.declare_subscriber(keys.state, self._keeper(self._state)),
+            self._zenoh.declare_subscriber(
+                keys.state if zenoh.display_rate_hz is None else keys.state_display, self._keeper(self._state)
+            ),
             self._zenoh.declare_subscriber(keys.session, self._keeper(self._session_message)),
         ]
 

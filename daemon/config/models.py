@@ -207,6 +207,12 @@ class ZenohConfig(StrictModel):
     state_rate_hz: float | None = Field(
         None, gt=0.0, le=2000.0, description="publish rate of bodylink/state [Hz]; null: every tick"
     )
+    display_rate_hz: float | None = Field(
+        30.0,
+        gt=0.0,
+        le=2000.0,
+        description="publish rate of bodylink/state/display, the viewers' copy of the state [Hz]; null: none",
+    )
     security: ZenohSecurityConfig = Field(
         default_factory=ZenohSecurityConfig,
         description="who may connect and command: Zenoh authentication, access control, TLS",

@@ -1,4 +1,5 @@
-"""Publishes the daemon's state on Zenoh (``<prefix>/state``) for the AR headset and viewers."""
+"""Publishes the daemon's state on Zenoh: ``<prefix>/state`` for the AR headset (every tick, or at
+``zenoh.state_rate_hz``) and ``<prefix>/state/display`` for viewers (at ``zenoh.display_rate_hz``)."""
 
 from __future__ import annotations
 
@@ -12,19 +13,22 @@ class StatePublisher:
     """Puts each state message on Zenoh, at most at ``rate_hz``.
 
     The control stream uses DROP congestion control and real-time priority: a slow subscriber makes
-    messages drop, it never blocks the control loop.
+    messages drop, it never blocks the control loop. A put that no subscriber matches costs the
+    daemon almost nothing; one that some subscriber matches costs it the send, which is why viewers
+    take the display key, at a display's rate, and not the headset's.
 
     Args:
         session: an open ``zenoh.Session``.
         keys: the key expressions.
         rate_hz: publish at most this often [Hz]; None publishes every state.
+        key: the key expression to publish on (default: ``keys.state``).
     """
 
-    def __init__(self, session: Any, keys: Keys, rate_hz: float | None) -> None:
+    def __init__(self, session: Any, keys: Keys, rate_hz: float | None, key: str | None = None) -> None:
         import zenoh
 
         self._publisher = session.declare_publisher(
-            keys.state,
+            keys.state if key is None else key,
             encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.DROP,
             priority=zenoh.Priority.REAL_TIME,
