@@ -163,4 +163,3 @@ def open_wake_timer() -> WakeTimer | None:
     except (OSError, AttributeError):
         return None
     return WakeTimer(timer)
-
