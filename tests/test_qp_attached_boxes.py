@@ -9,17 +9,24 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from kit.safety_helpers import ScriptedInputs, arm, at_rest, control_law, mode_config, scripted_pipeline
+from kit.safety_helpers import (
+    ScriptedInputs,
+    arm,
+    at_rest,
+    control_law,
+    mode_config,
+    published_clearance,
+    scripted_pipeline,
+)
 
 from common.arrays import FloatArray
 from common.reasons import LimitReason
-from common.rotations import RigidPose, quat_to_matrix
+from common.rotations import RigidPose
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
 from daemon.control.allowed_space import Box
 from daemon.control.qp_servo import Failed, QpServo, Solved
 from daemon.control.robot_model import RobotModel
 from daemon.limit.output_limiter import OutputLimits
-from protocol.state import StateMessage
 
 TICK_S = 0.005
 QP = {"time_limit_s": 0.05}  # generous in tests: the verdicts must not depend on the machine's load
@@ -72,21 +79,6 @@ WALL = Box(START + np.array([0.10, -0.15, -0.15]), START + np.array([0.13, 0.15,
 
 
 # (a) A still body: the fixed box's constraint, and never inside ---------------------------------------
-def _published_clearance(state: StateMessage) -> float:
-    """The least distance [m] by which any published arm point's sphere is outside any published box
-    (negative: inside), from the state message alone, as a display or a checker reads it."""
-    assert state.keep_out is not None
-    least = np.inf
-    for box in state.keep_out.boxes:
-        axes = quat_to_matrix(np.array(box.quat_xyzw))
-        half = np.array(box.half_extents_m)
-        for point in state.keep_out.arm_points:
-            in_box = axes.T @ (np.array(point.position_in_world) - np.array(box.center_in_world))
-            separation = float(np.max(np.abs(in_box) - half - point.radius_m))
-            least = min(least, separation)
-    return float(least)
-
-
 def test_a_still_body_box_is_the_fixed_box_at_its_place_and_no_arm_point_enters_it() -> None:
     body = RigidPose(BODY_AT, FACING)
     wall_in_body = _in_body(WALL, body)
@@ -306,7 +298,7 @@ def test_a_loopback_run_keeps_every_arm_point_out_of_the_swaying_body_box(sway_m
             shown_box.center_in_world, at.transform_point((box.min_m + box.max_m) / 2), atol=1e-12
         )
         assert len(state.keep_out.arm_points) == 3
-        assert _published_clearance(state) > -1e-3
+        assert published_clearance(state) > -1e-3
     assert min(clearances) > -1e-3
     assert min(clearances) < 0.005  # the box was in the way: the effector went along its face
     final = GEN3.effector_pose(np.array(states[-1].joint_positions)).position

@@ -17,8 +17,9 @@ import asyncio
 
 import numpy as np
 import pytest
+from kit.safety_helpers import published_clearance
 
-from common.rotations import RigidPose, quat_to_matrix
+from common.rotations import RigidPose
 from daemon.clock import SimulatedClock
 from daemon.config.models import Config
 from daemon.control.robot_model import RobotModel
@@ -55,20 +56,6 @@ def _thorax_at_start() -> RigidPose:
             daemon.tick(k * 0.005)
     shown = next(s.body_pose_in_world for s in reversed(states) if s.body_pose_in_world is not None)
     return RigidPose.from_position_quat(np.array(shown.position), np.array(shown.quat_xyzw))
-
-
-def _published_clearance(state: StateMessage) -> float:
-    """The least distance [m] by which any published arm point's sphere is outside any published box
-    (negative: inside), from the state message alone."""
-    assert state.keep_out is not None
-    least = np.inf
-    for box in state.keep_out.boxes:
-        axes = quat_to_matrix(np.array(box.quat_xyzw))
-        half = np.array(box.half_extents_m)
-        for point in state.keep_out.arm_points:
-            in_box = axes.T @ (np.array(point.position_in_world) - np.array(box.center_in_world))
-            least = min(least, float(np.max(np.abs(in_box) - half - point.radius_m)))
-    return float(least)
 
 
 def _segment_crosses_box(start: np.ndarray, end: np.ndarray, centre: np.ndarray, half: np.ndarray) -> bool:
@@ -126,7 +113,7 @@ def test_a_participant_trial_goes_around_the_thorax_box_and_reaches_every_target
         (box,) = state.keep_out.boxes
         assert box.kind == "body"
         assert len(state.keep_out.arm_points) == len(ARM_POINTS)
-        clearances.append(_published_clearance(state))
+        clearances.append(published_clearance(state))
     assert min(clearances) > -PENETRATION_M  # never inside, on any tick
     assert min(clearances) < 0.002  # the plate was in the way: the effector went along its face
     assert [result.reached for result in results] == [True] * (2 * SPHERE_TARGETS)

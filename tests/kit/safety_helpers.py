@@ -30,7 +30,7 @@ from adapters.base import JoystickSample, PoseSample
 from adapters.joystick_mapping import axes_matrix
 from adapters.loopback.fake_robot import FakeRobot
 from common.arrays import FloatArray
-from common.rotations import RigidPose
+from common.rotations import RigidPose, quat_to_matrix
 from common.vocabulary import ControlMode
 from daemon.config.models import Config
 from daemon.control.link_controller import LinkController
@@ -397,3 +397,19 @@ def assert_still_until_armed(states: Sequence[StateMessage], commands: Sequence[
         assert not np.any(command), (state.t, state.status, command)
         assert not any(state.joint_velocity_command)
     return first_armed
+
+
+def published_clearance(state: StateMessage) -> float:
+    """The least distance [m] by which any published arm point's sphere is outside any published box
+    (negative: inside), from the state message's ``keep_out`` alone, as a display or a checker reads
+    it: a point is outside a box while, in the box's axes, some coordinate exceeds the half extent plus
+    the radius."""
+    assert state.keep_out is not None
+    least = np.inf
+    for box in state.keep_out.boxes:
+        axes = quat_to_matrix(np.array(box.quat_xyzw))
+        half = np.array(box.half_extents_m)
+        for point in state.keep_out.arm_points:
+            in_box = axes.T @ (np.array(point.position_in_world) - np.array(box.center_in_world))
+            least = min(least, float(np.max(np.abs(in_box) - half - point.radius_m)))
+    return float(least)
