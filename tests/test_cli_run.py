@@ -25,7 +25,9 @@ from kit.zenoh_loopback import loopback_endpoint
 
 from apps.cli import EXIT_CONFIG, EXIT_FAILURE, main
 
-pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # bodylink processes and full simulated trials
+# bodylink processes on the simulated clock: no verdict depends on wall-clock time (a 300 s bound per run
+# only catches a hang), so they run in the parallel pass, where they keep both cores busy.
+pytestmark = pytest.mark.slow
 
 BODYLINK = Path(sys.executable).parent / "bodylink"
 TARGETS = 30  # the default trial: 15 sphere points, each followed by a return to the center
