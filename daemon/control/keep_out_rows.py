@@ -77,6 +77,9 @@ class KeepOutRows:
         ]
         self._activation_m = activation_distance_m
         self._gamma = gamma
+        self._free_low = np.full(self.count, -INFINITY)
+        self._no_faces = np.full(self.count, -1, dtype=np.intp)
+        self._row_numbers = np.arange(self.count)
 
     def rows(
         self,
@@ -100,8 +103,9 @@ class KeepOutRows:
         """
         joint_count = jacobians_in_world.shape[2]
         rows = np.zeros((self.count, joint_count))
-        row_low = np.full(self.count, -INFINITY)
-        row_faces = np.full(self.count, -1, dtype=np.intp)
+        # Copies of templates made once (np.full costs several times a copy on arrays this small).
+        row_low = self._free_low.copy()
+        row_faces = self._no_faces.copy()
         if not self.count:
             return rows, row_low, row_faces
         positions = positions_in_world[self._point_of_pair]  # each pair's point, in W
@@ -117,23 +121,23 @@ class KeepOutRows:
         separations = np.empty((self.count, 6))
         separations[:, 0::2] = self._low - in_box_frame  # x_min, y_min, z_min: outside below the low corner
         separations[:, 1::2] = in_box_frame - self._high
-        faces = separations.argmax(axis=1)
-        gaps = separations.max(axis=1)  # the largest separation: the same number as at the argmax
+        gaps = separations.max(axis=1)
         near = (gaps <= self._activation_m).nonzero()[0]
         if not near.size:
             return rows, row_low, row_faces
-        near_faces = faces[near]
+        near_faces = separations[near].argmax(axis=1)  # the face of the largest separation
         axes = near_faces // 2
         # A max face's outward normal is +axis, a min face's -axis.
-        signs = np.where(near_faces % 2, 1.0, -1.0)
+        signs = 2.0 * (near_faces & 1) - 1.0
         # The outward normals in W: +-e_k for a fixed box, +-R e_k (R's column k) for a body box.
         normals = np.zeros((near.size, 3))
-        normals[np.arange(near.size), axes] = signs
+        normals[self._row_numbers[: near.size], axes] = signs
         bounds = -self._gamma * gaps[near] / dt_s
         body = (near >= fixed).nonzero()[0]
         if body.size:
             assert body_pose_in_world is not None  # checked above
-            normals[body] = signs[body, None] * body_pose_in_world.rotation[:, axes[body]].T
+            # Column k of R is row k of R^T: the body's axis k in W.
+            normals[body] = signs[body, None] * body_pose_in_world.rotation.T[axes[body]]
             previous = previous_body_pose_in_world
             if previous is not None and velocity_dt_s > 0.0:  # else: no time since it, the box is still
                 # The body-fixed points where the arm points are, from where the previous pose had
@@ -141,7 +145,7 @@ class KeepOutRows:
                 in_body = in_box_frame[near[body]]
                 was_at = in_body @ previous.rotation.T + previous.position
                 face_velocities = (positions[near[body]] - was_at) / velocity_dt_s
-                bounds[body] += np.einsum("ij,ij->i", normals[body], face_velocities)
+                bounds[body] += (normals[body] * face_velocities).sum(axis=1)
         # n_k . J_k for each near pair k: a batch of 1 x 3 by 3 x n products.
         rows[near] = (normals[:, None, :] @ jacobians_in_world[self._point_of_pair[near]])[:, 0, :]
         row_low[near] = bounds

@@ -206,6 +206,7 @@ class QpServo:
         self._body_motion: tuple[RigidPose, float] | None = None
         self._start_rad = model.start_joint_positions_rad
         self._continuous = model.continuous_joints
+        self._has_continuous = bool(self._continuous.any())  # once: the model does not change
         # Time to stop a joint from its speed cap at the acceleration limit: the joint limit damper's
         # horizon, so that approaching a margin never needs more than the acceleration limit.
         self._limit_horizon_s = float(np.max(limits.joint_speed_rad_s)) / settings.joint_acceleration_rad_s2
@@ -306,7 +307,7 @@ class QpServo:
         scale = limit_scale(damped_least_squares(jacobian, twist, settings.damping), jacobian, limits)
         twist *= scale
         posture_error = self._start_rad - joint_positions_rad
-        if self._continuous.any():
+        if self._has_continuous:
             wrapped = np.mod(posture_error + np.pi, 2.0 * np.pi) - np.pi
             posture_error = np.where(self._continuous, wrapped, posture_error)
         hessian = jacobian.T @ jacobian + self._damped_identity
