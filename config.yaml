@@ -67,6 +67,8 @@ simulated_operator:
   sway_rad: 0.003
   sway_m: 0.002
   arm_after_s: 0.3        # the participant asks to arm after this long (null: never) [s]
+  dual_body_share: 1.0    # dual mode: the share of a reach done with the body first (a campaign varies it)
+  learning_per_trial: 0.0 # per repeated trial of a mode: faster, and more body (a campaign varies it)
 
 task:
   enabled: true

@@ -361,3 +361,16 @@ def test_the_float_marker_pose_is_the_matrix_one(
     assert_allclose(position, reference.position, atol=1e-12)
     assert_allclose(quat_to_matrix(quat_xyzw), reference.rotation, atol=1e-12)
     assert quat_xyzw[3] >= 0.0
+
+
+def test_the_participants_traits_come_from_its_config() -> None:
+    """A campaign's participant is its config: the traits reach the operator the daemon builds from it
+    (so a recording, which keeps the config, and a resumed session keep the same participant)."""
+    from apps.participant.traits import DEFAULT_TRAITS, ParticipantTraits
+
+    config = _config("dual", dual_body_share=0.6, learning_per_trial=0.2)
+    with Daemon(config, SimulatedClock()) as daemon:
+        operator = daemon.pipeline.inputs.body.operator  # type: ignore[attr-defined]
+        assert operator.traits == ParticipantTraits(dual_body_share=0.6, learning_per_trial=0.2)
+    with Daemon(_config("dual"), SimulatedClock()) as daemon:
+        assert daemon.pipeline.inputs.body.operator.traits == DEFAULT_TRAITS  # type: ignore[attr-defined]

@@ -60,6 +60,22 @@ class SimulatedOperatorConfig(StrictModel):
         description="the participant asks to arm this long after start, and again every 0.5 s until "
         "armed once (never after a stop); null: never",
     )
+    # The two traits of apps.participant.traits (a campaign draws them per participant; the defaults
+    # are the participant of every other run, bit for bit).
+    dual_body_share: float = Field(
+        1.0,
+        gt=0.0,
+        le=1.0,
+        description="in dual mode, the share of each reach the body aims for before the joystick corrects "
+        "the rest (1.0: all of it)",
+    )
+    learning_per_trial: float = Field(
+        0.0,
+        ge=0.0,
+        lt=1.0,
+        description="per repeated trial of a mode, the relative drop of the reaction time and rise of the "
+        "body's gain, and the share of joystick use that turns to body use (0.0: none)",
+    )
 
     @model_validator(mode="after")
     def _reaction_range_ordered(self) -> SimulatedOperatorConfig:

@@ -76,6 +76,8 @@ class SimulatedParticipant:
                 "joystick_full_deflection_error_m": round(p["joystick_full_deflection_error_m"], 4),
                 "sway_rad": round(p["sway_rad"], 5),
                 "sway_m": round(p["sway_m"], 5),
+                "dual_body_share": self.traits.dual_body_share,
+                "learning_per_trial": self.traits.learning_per_trial,
             },
             "session": {"simulated_gain_index": self.gain_index},
         }

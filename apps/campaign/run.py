@@ -2,8 +2,8 @@
 
 Each participant is a whole study session (``bodylink session start --clock sim``: familiarisation,
 the seven trials, rests; :mod:`apps.session_cli`), run in a process of its own (a pool of ``jobs``
-processes, one fresh process per participant), its traits installed in that process and its
-parameters in its config. The campaign folder holds::
+processes, one fresh process per participant), its parameters and traits in its config (so its
+recordings hold them, and a resumed session is the same participant). The campaign folder holds::
 
     DIR/participants.csv        every participant's seed, parameters and traits (simulated: yes)
     DIR/questionnaires.csv      their simulated answers (simulated: yes)
@@ -32,7 +32,6 @@ from apps.analysis.analyze import Analysis, analyze
 from apps.analysis.questionnaire import write_questionnaires
 from apps.campaign.answers import simulated_answers
 from apps.campaign.population import SimulatedParticipant, draw_population
-from apps.participant.traits import install_traits
 
 BASE_OVERRIDES: dict[str, Any] = {"zenoh": {"enabled": False}}  # parallel daemons: no shared port
 
@@ -67,7 +66,6 @@ def run_session(job: SessionJob) -> tuple[str, int, float]:
     participant, the session's exit status and its wall time [s]."""
     from apps.cli import main
 
-    install_traits(job.participant.traits)
     started = time.perf_counter()
     log = os.open(job.log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     sys.stdout.flush()

@@ -10,7 +10,7 @@ from adapters.base import AdapterInitError, JoystickSample, PoseSample
 from adapters.loopback.config import SimulatedBodyConfig, SimulatedJoystickConfig
 from adapters.registry import AdapterContext
 from apps.participant.operator import SimulatedOperator
-from apps.participant.traits import installed_traits
+from apps.participant.traits import traits_of
 
 
 class SimulatedBodySource:
@@ -61,7 +61,7 @@ def _operator(context: AdapterContext) -> SimulatedOperator:
             config.simulated_operator,
             config.inputs.joystick_mapping,
             context.submit_command,
-            installed_traits(),  # a campaign's participant; the defaults otherwise
+            traits_of(config.simulated_operator),  # a campaign's participant; the defaults otherwise
         )
         observe_state(operator.observe)
         return operator

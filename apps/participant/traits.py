@@ -9,15 +9,19 @@ the gain chosen in the familiarisation. Two traits of the paper's participants h
 - **learning**: how much faster and more body-minded the participant gets from one trial of a mode
   to the next (the paper saw lower times in the second trial of each mode, and more body in Dual 2).
 
-They live here, installed per process by the campaign (:mod:`apps.campaign`) before a session
-starts; the loopback inputs hand the installed traits to the operator they build. The defaults
-(:data:`DEFAULT_TRAITS`) leave the operator exactly as it was without them: every scale is 1.0 and
-the dual-mode body share 1.0 takes the old code path, so a default run is the same bit for bit.
+Their values are keys of ``simulated_operator`` (``dual_body_share``, ``learning_per_trial``), so a
+participant's config (a campaign writes one per participant) and every recording of it hold them,
+and a resumed session is the same participant; the loopback inputs build the traits from the config
+(:func:`traits_of`) and hand them to the operator. The defaults (:data:`DEFAULT_TRAITS`) leave the
+operator exactly as it was without them: every scale is 1.0 and the dual-mode body share 1.0 takes
+the old code path, so a default run is the same bit for bit.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from adapters.loopback.config import SimulatedOperatorConfig
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,18 +58,11 @@ class ParticipantTraits:
 
 DEFAULT_TRAITS = ParticipantTraits()
 
-_installed = DEFAULT_TRAITS
 
 
-def install_traits(traits: ParticipantTraits) -> None:
-    """Make ``traits`` those of the operators built from now on in this process."""
-    global _installed
-    _installed = traits
-
-
-def installed_traits() -> ParticipantTraits:
-    """The traits the next simulated operator of this process takes (the defaults unless installed)."""
-    return _installed
+def traits_of(config: SimulatedOperatorConfig) -> ParticipantTraits:
+    """The traits ``simulated_operator`` sets."""
+    return ParticipantTraits(config.dual_body_share, config.learning_per_trial)
 
 
 def trial_rank(trial_name: str | None) -> int:
