@@ -82,7 +82,7 @@ def _joined(n: int, held: list[int], added: list[int]) -> list[int]:
     return sorted({*(index for index in held if index not in replaced), *added})
 
 
-def _violations(
+def violations(
     x: FloatArray, low: FloatArray, high: FloatArray, rows: FloatArray, row_low: FloatArray
 ) -> FloatArray:
     """By how much ``x`` breaks each constraint, numbered as in the docstring (<= 0: it holds)."""
@@ -116,13 +116,13 @@ def solve_active_set(
             has them.
     """
     n = hessian.shape[0]
-    violations = (
+    broken = (
         free_violations
         if free_violations is not None
-        else _violations(free_minimiser, low, high, rows, row_low)
+        else violations(free_minimiser, low, high, rows, row_low)
     )
-    worst = int(violations.argmax())
-    if violations[worst] <= PRIMAL_TOLERANCE:  # the free minimiser breaks nothing: it is the solution
+    worst = int(broken.argmax())
+    if broken[worst] <= PRIMAL_TOLERANCE:  # the free minimiser breaks nothing: it is the solution
         return ActiveSetSolution(free_minimiser, (), 1)
     # The last tick's set (the active set rarely changes from one tick to the next), less the rows
     # that are free this tick and with one end per joint; with none, the constraint the free
@@ -145,9 +145,9 @@ def solve_active_set(
         if not np.abs(kkt @ solution - right).max() <= SOLVE_TOLERANCE:  # NaN fails too
             return None
         x, multipliers = solution[:n], -solution[n:]
-        violations = _violations(x, low, high, rows, row_low)
-        worst, least = int(violations.argmax()), int(multipliers.argmin())
-        feasible = violations[worst] <= PRIMAL_TOLERANCE
+        broken = violations(x, low, high, rows, row_low)
+        worst, least = int(broken.argmax()), int(multipliers.argmin())
+        feasible = broken[worst] <= PRIMAL_TOLERANCE
         if feasible and multipliers[least] >= -DUAL_TOLERANCE:
             return ActiveSetSolution(x, tuple(active), step)
         # Correct the guess by one constraint: add the one x breaks most; when x breaks none, release

@@ -52,7 +52,7 @@ from common.linalg import solve_vector
 from common.reasons import LimitReason
 from common.rotations import Mat3, RigidPose, Vec3
 from daemon.config.models import DEFAULT_ARM_POINTS, Config
-from daemon.control.active_set import PRIMAL_TOLERANCE, solve_active_set
+from daemon.control.active_set import PRIMAL_TOLERANCE, solve_active_set, violations
 from daemon.control.allowed_space import Box
 from daemon.control.keep_out_rows import INFINITY, KeepOutRows
 from daemon.control.keep_out_view import KeepOutView, place_keep_out, placed_fixed_boxes
@@ -341,17 +341,17 @@ class QpServo:
         # itself, and no solver is needed.
         free = solve_vector(hessian, -gradient)
         # By how much it breaks each bound and row (active_set's numbering; <= 0: it holds).
-        violations = np.concatenate((low - free, free - high, row_low - rows @ free))
-        if not math.isfinite(float(violations.sum())):
+        broken = violations(free, low, high, rows, row_low)
+        if not math.isfinite(float(broken.sum())):
             # A non-finite Jacobian, twist, joint position, command or body pose (each reaches the
             # free minimiser or a bound): nothing to trust.
             return Failed(LimitReason.QP_FAILED)
-        if violations.max() <= 0.0:
+        if broken.max() <= 0.0:
             self._active_guess = ()
             return Solved(free, 0, scale)
         bounds = _Bounds(low, high, safe_low, safe_high, cap, rows, row_low, row_faces, self._keep_out)
         shortcut = solve_active_set(
-            hessian, gradient, low, high, rows, row_low, self._active_guess, free, violations
+            hessian, gradient, low, high, rows, row_low, self._active_guess, free, broken
         )
         if shortcut is not None:
             self._active_guess = shortcut.active
@@ -359,7 +359,7 @@ class QpServo:
         solved = self._solve(hessian, gradient, bounds, scale)
         if isinstance(solved, Solved):
             x = solved.joint_velocities_rad_s
-            tight = np.concatenate((low - x, x - high, row_low - rows @ x)) > -PRIMAL_TOLERANCE
+            tight = violations(x, low, high, rows, row_low) > -PRIMAL_TOLERANCE
             self._active_guess = tuple(np.flatnonzero(tight).tolist())
         else:
             self._active_guess = ()

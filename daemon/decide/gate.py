@@ -62,6 +62,11 @@ def robot_problem(feedback: JointFeedback | None, now_s: float, timeout_s: float
     return None
 
 
+def _uses_body(mode: ControlMode, body_boxes: bool) -> bool:
+    """Whether the body is an input now: the mode drives the link with it, or it places keep-out boxes."""
+    return USES_BODY[mode] or body_boxes
+
+
 def arm_problems(
     mode: ControlMode,
     frame: InputFrame,
@@ -81,7 +86,7 @@ def arm_problems(
     if robot is not None:
         problems.append(robot)
     body_problem = frame.body_problem
-    if (USES_BODY[mode] or body_boxes) and body_problem is not None:
+    if _uses_body(mode, body_boxes) and body_problem is not None:
         problems.append(body_problem)
     joystick = frame.joystick
     if (USES_JOYSTICK[mode] or stop_button) and joystick.state == "unhealthy":
@@ -94,7 +99,7 @@ def arm_problems(
 def input_stop_reason(mode: ControlMode, frame: InputFrame, body_boxes: bool = False) -> str | None:
     """While armed: the input problem that starts a controlled stop, or None (``body_boxes``: the body
     places keep-out boxes, so it counts in every mode)."""
-    if (USES_BODY[mode] or body_boxes) and (
+    if _uses_body(mode, body_boxes) and (
         frame.body_health in UNTRUSTED_BODY_HEALTH or frame.body.state != "fresh"
     ):
         return _body_reason(frame)
@@ -138,7 +143,7 @@ def aged_inputs(
     by the age of its last good sample [s] (in every mode when it places ``body_boxes``), the
     joystick only while its last value is not at rest (a joystick at rest may be silent)."""
     aged: list[tuple[Literal["body", "joystick"], float | None, AgeLimits]] = []
-    if USES_BODY[mode] or body_boxes:
+    if _uses_body(mode, body_boxes):
         aged.append(("body", frame.body.age_s, body_limits))
     joystick = frame.joystick
     if USES_JOYSTICK[mode] and not joystick.raw_at_rest:
