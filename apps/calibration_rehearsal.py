@@ -22,7 +22,7 @@ from adapters.loopback.fake_robot import FakeRobot
 from adapters.natnet.client import NatNetBodySource
 from adapters.natnet.config import NatNetConfig
 from adapters.natnet.fake_motive import MOTIVE_3_1_VERSION
-from adapters.natnet.frames import ROTATION_YUP_TO_ZUP
+from adapters.natnet.frames import Registration
 from adapters.natnet.packets import (
     FrameOfData,
     MessageId,
@@ -35,8 +35,9 @@ from adapters.natnet.packets import (
     encode_packet,
     encode_server_info,
 )
+from apps.motive_feed import world_pose_to_motive
 from common.arrays import FloatArray
-from common.rotations import RigidPose, matrix_to_quat
+from common.rotations import RigidPose
 from daemon.clock import SimulatedClock
 from daemon.control.robot_model import RobotModel
 
@@ -82,6 +83,9 @@ def calibration_poses(model: RobotModel, start_rad: FloatArray, count: int, seed
     return np.asarray(np.clip(start_rad + offsets, lower, upper), dtype=np.float64)
 
 
+_IDENTITY = Registration()
+
+
 class FakeMotiveScene:
     """Motive's side: one rigid body at the marker, sent through the real NatNet decoder."""
 
@@ -106,10 +110,8 @@ class FakeMotiveScene:
         """One frame of the marker: its position in O (Z up) as the NatNet client decoded it [m]."""
         marker_in_motive = self._world_in_motive.compose(marker_in_world)
         position_zup = marker_in_motive.position + self._rng.normal(0.0, self._noise_m, 3)
-        # Motive streams Y up: p_yup = C^T p_zup, R_yup = C^T R_zup C.
-        c = ROTATION_YUP_TO_ZUP
-        position_yup = c.T @ position_zup
-        quat_yup = matrix_to_quat(c.T @ marker_in_motive.rotation @ c)
+        # Motive streams Y up: the Motive feed's own map, its registration the identity (O is Motive's).
+        position_yup, quat_yup = world_pose_to_motive(position_zup, marker_in_motive.quat_xyzw, _IDENTITY)
         self._frame_number += 1
         body = RigidBodyData(
             MARKER_BODY_ID,
