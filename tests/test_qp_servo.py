@@ -89,16 +89,19 @@ def test_with_no_constraint_active_the_qp_is_the_damped_pseudo_inverse(name: str
 
 
 # (b) Nothing can hold: a typed failure, a zero command and a stop --------------------------------------
-def test_a_point_inside_two_opposed_grown_faces_is_a_failure_with_its_reason() -> None:
-    model = RobotModel("gen3")
-    effector = model.effector_pose(model.start_joint_positions_rad).position
-    x, y, z = effector.tolist()
-    # Two boxes on either side of the effector, each reaching within 2 cm of it: inside both grown
-    # boxes (radius 5 cm), each row asks the point to move away from its box, which they cannot both.
-    boxes = [
+def _boxes_on_either_side(model: RobotModel) -> list[dict[str, list[float]]]:
+    """Two boxes on either side of the effector, each reaching within 2 cm of it: inside both grown
+    boxes (radius 5 cm), each row asks the point to move away from its box, which they cannot both."""
+    x, y, z = model.effector_pose(model.start_joint_positions_rad).position.tolist()
+    return [
         {"min_m": [x - 0.2, y - 0.2, z - 0.2], "max_m": [x - 0.02, y + 0.2, z + 0.2]},
         {"min_m": [x + 0.02, y - 0.2, z - 0.2], "max_m": [x + 0.2, y + 0.2, z + 0.2]},
     ]
+
+
+def test_a_point_inside_two_opposed_grown_faces_is_a_failure_with_its_reason() -> None:
+    model = RobotModel("gen3")
+    boxes = _boxes_on_either_side(model)
     config = _config({"gamma": 1.0, "arm_points": [{"frame": "end_effector_link", "radius_m": 0.05}]}, boxes)
     servo = _servo(config, model)
     q = model.start_joint_positions_rad
@@ -138,11 +141,7 @@ def test_a_solve_longer_than_its_time_limit_is_a_failure_with_its_reason() -> No
     """The same problem with a time cap no solve can meet (1 ns): ``qp_time_limit``, not a command
     computed too late."""
     model = RobotModel("gen3")
-    x, y, z = model.effector_pose(model.start_joint_positions_rad).position.tolist()
-    boxes = [
-        {"min_m": [x - 0.2, y - 0.2, z - 0.2], "max_m": [x - 0.02, y + 0.2, z + 0.2]},
-        {"min_m": [x + 0.02, y - 0.2, z - 0.2], "max_m": [x + 0.2, y + 0.2, z + 0.2]},
-    ]
+    boxes = _boxes_on_either_side(model)
     qp = {
         "gamma": 1.0,
         "time_limit_s": 1e-9,
