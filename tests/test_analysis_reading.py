@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-from mcap.writer import Writer
+from mcap.writer import CompressionType, IndexType, Writer
 from numpy.testing import assert_allclose
 
 from apps.analysis.questionnaire import QuestionnaireError, read_questionnaires
@@ -24,9 +25,10 @@ TICK_S = 0.005
 class _Recording:
     """A session recording built tick by tick: states on one channel, events on another."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, **layout: Any) -> None:
         self.stream = path.open("wb")
-        self.writer = Writer(self.stream, chunk_size=16 * 1024)  # many chunks, as a long session has
+        # Many chunks, as a long session has; ``layout``: the writer's other choices (no index, no chunk).
+        self.writer = Writer(self.stream, **{"chunk_size": 16 * 1024, **layout})
         self.writer.start()
         schema = self.writer.register_schema("json", "jsonschema", b"{}")
         self.state = self.writer.register_channel("bodylink/state", "json", schema)
@@ -74,9 +76,9 @@ def _trial(rec: _Recording, index: int, name: str, mode: str, targets: int, comp
         rec.step(mode, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
-def _session(folder: Path) -> Path:
+def _session(folder: Path, **layout: Any) -> Path:
     folder.mkdir()
-    rec = _Recording(folder / "run-001.mcap")
+    rec = _Recording(folder / "run-001.mcap", **layout)
     rec.event("session", "start: participant P07, 7 trials, 0 complete, recording run-001.mcap")
     _trial(rec, 0, "Joystick 1", "joystick", 2, complete=True)
     _trial(rec, 1, "Dual 1", "dual", 1, complete=False)  # aborted: does not count
@@ -108,6 +110,32 @@ def test_targets_windows_and_the_attempt_that_counts(tmp_path: Path) -> None:
     assert_allclose(dual.link_in_body[-1], [0.82, 0.0, 0.0])
     data = merge(expand([str(folder)])[0], [read])
     assert [(t.trial_name, len(t.targets)) for t in data.trials] == [("Joystick 1", 2), ("Dual 1", 3)]
+
+
+@pytest.mark.parametrize(
+    "layout",
+    [
+        {"index_types": IndexType.NONE},  # no message index after the chunks: each chunk is walked
+        {"compression": CompressionType.NONE},
+        {"use_chunking": False},  # every record at the top level
+        {"chunk_size": 512},  # a chunk every few ticks, so windows span many chunks
+    ],
+    ids=["no-index", "uncompressed", "unchunked", "tiny-chunks"],
+)
+def test_every_layout_of_the_file_reads_the_same(tmp_path: Path, layout: dict[str, Any]) -> None:
+    indexed = read_file(_session(tmp_path / "indexed") / "run-001.mcap")
+    other = read_file(_session(tmp_path / "other", **layout) / "run-001.mcap")
+    assert (other.participant, other.states) == (indexed.participant, indexed.states)
+    assert [(a.trial_name, a.complete, len(a.targets)) for a in other.attempts] == [
+        (a.trial_name, a.complete, len(a.targets)) for a in indexed.attempts
+    ]
+    for mine, theirs in zip(other.attempts, indexed.attempts, strict=True):
+        for target, expected in zip(mine.targets, theirs.targets, strict=True):
+            assert (target.index, target.t0_s, target.tf_s, target.mode) == (
+                expected.index, expected.t0_s, expected.tf_s, expected.mode,
+            )  # fmt: skip
+            for field in ("t_s", "body_position_in_world", "link_in_body", "desired_in_world"):
+                assert np.array_equal(getattr(target, field), getattr(expected, field)), field
 
 
 def test_a_missing_or_broken_recording_is_named(tmp_path: Path) -> None:

@@ -6,10 +6,10 @@ its ``bodylink/state`` messages, one per tick, give between them the body pose E
 (``desired_position_in_world``). Every metric of the paper needs these at t0 and tf only, except
 the control distribution of a dual-mode target, which is a curve over normalised time: for it the
 states at :data:`CURVE_POINTS` instants evenly spread over [t0, tf] are kept (the nearest tick to
-each). So of the ~200 states a second only a few per target are decoded (JSON): the rest are
-passed over as bytes, and the file's other records are skipped by their length
-(:mod:`apps.analysis.mcap_scan`): reading a recording costs less than iterating it with the ``mcap``
-library.
+each). So of the ~200 states a second only a few per target are decoded (JSON), and no other
+message is touched: the states' times and places come from the chunks' message indexes, a chunk's
+worth at a time (:mod:`apps.analysis.mcap_scan`), so reading a recording costs far less than
+iterating it with the ``mcap`` library.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from apps.analysis.events import AttemptSpan, EventReader, TargetSpan
-from apps.analysis.mcap_scan import McapScanError, scan_messages
+from apps.analysis.mcap_scan import Chunk, McapScanError, scan_chunks
 from common.errors import BodylinkError
 
 STATE_TOPIC = "bodylink/state"
@@ -90,16 +90,29 @@ class FileRead:
     simulated: bool = False
 
 
+# A run of one chunk's state messages: the chunk, their times [s] and their offsets in it.
+_Part = tuple[Chunk, NDArray[np.float64], NDArray[np.uint64]]
+
+
 @dataclass(slots=True)
 class _Window:
+    """A target being read: its states so far, as runs of one chunk's state messages."""
+
     span: TargetSpan | None  # None while the target is shown and not yet validated
     t0_s: float
     attempt: AttemptRead
-    states: list[tuple[float, bytes]] = field(default_factory=list)
+    parts: list[_Part] = field(default_factory=list)
 
     @property
     def tf_s(self) -> float:
         return np.inf if self.span is None else self.span.tf_s
+
+    def take(self, chunk: Chunk, times_s: NDArray[np.float64], offsets: NDArray[np.uint64]) -> None:
+        """The states of ``chunk`` (their times [s], in order) with t0 <= t <= tf."""
+        low = int(np.searchsorted(times_s, self.t0_s - SAME_TICK_S, side="left"))
+        high = int(np.searchsorted(times_s, self.tf_s + SAME_TICK_S, side="right"))
+        if high > low:
+            self.parts.append((chunk, times_s[low:high], offsets[low:high]))
 
 
 def _sample(
@@ -119,17 +132,24 @@ def _sample(
     )
 
 
-def _samples(span: TargetSpan, states: list[tuple[float, bytes]]) -> TargetSamples:
+def _samples(span: TargetSpan, parts: list[_Part]) -> TargetSamples:
     """Decode the states to keep of a target window (t0 <= t <= tf, in time order)."""
-    times = np.fromiter((t for t, _ in states), dtype=np.float64, count=len(states))
-    first = _sample(states[0][1])
-    picks = [0, len(states) - 1]
+    times = np.concatenate([part[1] for part in parts])
+    ends = np.cumsum([part[1].size for part in parts])
+
+    def payload(k: int) -> bytes:
+        part = int(np.searchsorted(ends, k, side="right"))
+        chunk, _, offsets = parts[part]
+        return chunk.payload(int(offsets[k - (int(ends[part - 1]) if part else 0)]))
+
+    first = _sample(payload(0))
+    picks = [0, len(times) - 1]
     if first[1] == "dual":
         wanted = span.t0_s + np.linspace(0.0, 1.0, CURVE_POINTS) * (span.tf_s - span.t0_s)
         right = np.clip(np.searchsorted(times, wanted), 1, len(times) - 1)
         nearer_left = (wanted - times[right - 1]) <= (times[right] - wanted)
         picks = np.where(nearer_left, right - 1, right).tolist()
-    decoded = [first if pick == 0 else _sample(states[pick][1]) for pick in picks]
+    decoded = [first if pick == 0 else _sample(payload(pick)) for pick in picks]
     return TargetSamples(
         index=span.index,
         t0_s=span.t0_s,
@@ -145,6 +165,10 @@ def _samples(span: TargetSpan, states: list[tuple[float, bytes]]) -> TargetSampl
 
 def read_file(path: str | os.PathLike[str]) -> FileRead:
     """Read one recording (a complete MCAP file) into its attempts and targets.
+
+    Chunk by chunk: its events first (they open, validate or drop target windows), then its states,
+    which each live window takes by time (a tick's events are written before its state, so a window
+    opened by an event takes that tick's state and later ones).
 
     Raises:
         RecordingReadError: the file is missing, not an MCAP file, or damaged (a killed run's file
@@ -164,16 +188,15 @@ def read_file(path: str | os.PathLike[str]) -> FileRead:
         return read
 
     def finish(window: _Window) -> None:
-        if window.span is not None and window.states:
-            window.attempt.targets.append(_samples(window.span, window.states))
+        if window.span is not None and window.parts:
+            window.attempt.targets.append(_samples(window.span, window.parts))
 
     try:
-        for topic, _, payload in scan_messages(path, TOPICS):
-            if topic == RUN_TOPIC:
+        for chunk in scan_chunks(path, TOPICS):
+            for _, payload in chunk.payloads(RUN_TOPIC):
                 body = json.loads(payload).get("config", {}).get("inputs", {}).get("body", {})
                 simulated = body.get("kind") == "simulated"
-                continue
-            if topic == EVENTS_TOPIC:
+            for _, payload in chunk.payloads(EVENTS_TOPIC):
                 event = json.loads(payload)
                 t_s = event["t"]
                 validated = events.take(event["kind"], event["detail"], t_s)
@@ -186,17 +209,18 @@ def read_file(path: str | os.PathLike[str]) -> FileRead:
                     open_window = _Window(None, t_s, attempt_of(current))
                 elif current is None:
                     open_window = None
-                continue
-            states += 1
-            if open_window is None and not closing:
-                continue  # outside every target: not even its time is read
-            t_s = _state_time(payload)
-            while closing and t_s > closing[0].tf_s + SAME_TICK_S:
-                finish(closing.pop(0))
+            count = chunk.count(STATE_TOPIC)
+            states += count
+            if count == 0 or (open_window is None and not closing):
+                continue  # outside every target: not even the states' times are read
+            times_s = chunk.times_ns[STATE_TOPIC].astype(np.float64) / 1e9
+            offsets = chunk.offsets[STATE_TOPIC]
             for window in closing:
-                window.states.append((t_s, payload))
-            if open_window is not None and t_s >= open_window.t0_s - SAME_TICK_S:
-                open_window.states.append((t_s, payload))
+                window.take(chunk, times_s, offsets)
+            if open_window is not None:
+                open_window.take(chunk, times_s, offsets)
+            while closing and times_s[-1] > closing[0].tf_s + SAME_TICK_S:
+                finish(closing.pop(0))  # its last state is in: later chunks are later in time
     except FileNotFoundError:
         raise RecordingReadError(f"{path}: no such recording") from None
     except (McapScanError, OSError, ValueError, KeyError) as error:
@@ -211,11 +235,3 @@ def read_file(path: str | os.PathLike[str]) -> FileRead:
             read.trial_name = f"{read.mode.capitalize()} 1"
     attempts_read = [attempt_of(span) for span in events.attempts]
     return FileRead(str(path), events.participant, attempts_read, states, simulated)
-
-
-def _state_time(payload: bytes) -> float:
-    """The ``t`` of a state message without decoding the rest (the encoder writes it after the
-    schema version: ``{"schema_version":2,"t":12.345,...``)."""
-    start = payload.index(b'"t":') + 4
-    end = payload.index(b",", start)
-    return float(payload[start:end])
