@@ -8,7 +8,9 @@ loop:
   max_dt_s: 0.05          # longest step the integrators accept after a late tick [s]
 
 control:
-  mode: dual              # joystick | body | dual
+  mode: dual              # joystick | body | dual (the paper's modes) | mixed (per axis, below)
+  mixing:                 # mixed mode: where each axis of the body frame at t0 (X forward, Y left, Z up) moves from
+    axes_from: [joystick, body, body]   # depth on the joystick; lateral and vertical from the body
   gain_per_s: 0.5         # resolved-rate gain k [1/s] (the paper's value)
   damping: 0.02           # damping of the pseudo-inverse
   joint_speed_limit_rad_s: 0.5

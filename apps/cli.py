@@ -1,13 +1,13 @@
 """The ``bodylink`` command line.
 
-    bodylink run [--config PATH] [--mode joystick|body|dual] [--clock real|sim] [--duration S]
+    bodylink run [--config PATH] [--mode joystick|body|dual|mixed] [--clock real|sim] [--duration S]
                  [--summary PATH]
     bodylink check-config [--config PATH]
     bodylink bridge {body,joystick} [--config PATH] [--name NAME] [--rate-hz HZ]
     bodylink schema [--config PATH] [--out DIR]
     bodylink record-info PATH [--repair [--out OUT | --in-place]]
     bodylink arm | disarm | stop | reattach | status [--config PATH] [--timeout S]
-    bodylink mode {joystick,body,dual} [--config PATH] [--timeout S]
+    bodylink mode {joystick,body,dual,mixed} [--config PATH] [--timeout S]
     bodylink check-joystick [--config PATH] [--timeout S] [--participant-at X Y Z]
     bodylink calibrate --backend loopback --out FILE [--config PATH] [--poses N] [--noise-m S] ...
 
@@ -36,6 +36,7 @@ import yaml
 
 from adapters.base import AdapterError
 from apps.bridge.publisher import DEFAULT_RATE_HZ
+from common.vocabulary import MODES
 from daemon.clock import Clock, MonotonicClock, SimulatedClock
 from daemon.config import Config, ConfigError, load_config
 from daemon.report.zenoh_session import ZenohError
@@ -54,7 +55,7 @@ def _parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="run the daemon")
     run.add_argument("--config", help="YAML config (default: the built-in loopback config)")
-    run.add_argument("--mode", choices=("joystick", "body", "dual"), help="override control.mode")
+    run.add_argument("--mode", choices=MODES, help="override control.mode")
     run.add_argument(
         "--clock",
         choices=("real", "sim"),

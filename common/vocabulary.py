@@ -12,9 +12,14 @@ from __future__ import annotations
 
 from typing import Literal
 
-ControlMode = Literal["joystick", "body", "dual"]
-"""How the virtual link is driven (the paper's three modes)."""
-MODES: tuple[ControlMode, ...] = ("joystick", "body", "dual")
+ControlMode = Literal["joystick", "body", "dual", "mixed"]
+"""How the virtual link is driven: the paper's three modes, and ``mixed`` (each axis of the body frame
+at t0 from the body or from the joystick, ``control.mixing``)."""
+MODES: tuple[ControlMode, ...] = ("joystick", "body", "dual", "mixed")
+PAPER_MODES: tuple[ControlMode, ...] = ("joystick", "body", "dual")
+
+AxisSource = Literal["body", "joystick"]
+"""Where one axis of the body frame takes its motion from, in ``mixed`` mode."""
 
 Status = Literal["disarmed", "armed", "stopping", "fault"]
 """The supervisor's state: only ``armed`` moves the arm; ``stopping`` ramps to zero; ``fault`` is latched."""

@@ -13,68 +13,19 @@ modes", Eqs. 3-6):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from hypothesis.extra.numpy import arrays
+from kit.link_scenarios import Scenario, scenarios, start_poses
 from numpy.testing import assert_allclose
 
 from common.rotations import RigidPose, axis_angle_to_matrix, matrix_to_axis_angle
 from common.vocabulary import MODES, ControlMode
 from daemon.control.equations import shape_link
-from daemon.control.virtual_link import VirtualLink
+from daemon.control.virtual_link import DEPTH_FROM_JOYSTICK, VirtualLink
 
-ROTATION_STEP_RAD = 0.03  # largest rotation increment per axis between two body samples
-POSITION_STEP_M = 0.01  # largest translation increment per axis between two body samples
 ATOL_M = 1e-9
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A body trajectory, a joystick sequence of the same length, a step and the effector at t0."""
-
-    poses: list[RigidPose]
-    velocities_in_world: np.ndarray  # (n, 3) [m/s]
-    dt_s: float
-    start_position_in_world: np.ndarray
-
-
-def _trajectory(start: RigidPose, increments: np.ndarray) -> list[RigidPose]:
-    poses = []
-    rotation, position = start.rotation, start.position
-    for increment in increments:
-        rotation = rotation @ axis_angle_to_matrix(ROTATION_STEP_RAD * increment[:3])
-        position = position + POSITION_STEP_M * increment[3:]
-        poses.append(RigidPose(position.copy(), rotation.copy()))
-    return poses
-
-
-unit = st.floats(-1.0, 1.0, allow_nan=False)
-start_poses = st.builds(
-    lambda position, rotation_vector: RigidPose(position, axis_angle_to_matrix(rotation_vector)),
-    arrays(np.float64, (3,), elements=st.floats(-2.0, 2.0)),
-    arrays(np.float64, (3,), elements=st.floats(-1.8, 1.8)),
-)
-
-
-@st.composite
-def scenarios(draw: st.DrawFn, still_body: bool = False, resting_joystick: bool = False) -> Scenario:
-    steps = draw(st.integers(2, 80))
-    start = draw(start_poses)
-    if still_body:
-        poses = [start] * steps
-    else:
-        poses = _trajectory(start, draw(arrays(np.float64, (steps, 6), elements=unit)))
-    if resting_joystick:
-        velocities = np.zeros((steps, 3))
-    else:
-        velocities = 0.3 * draw(arrays(np.float64, (steps, 3), elements=unit))
-    dt_s = draw(st.floats(0.001, 0.05))
-    effector = draw(arrays(np.float64, (3,), elements=st.floats(-1.0, 1.0)))
-    return Scenario(poses, velocities, dt_s, effector)
 
 
 def _run(mode: ControlMode, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
@@ -185,6 +136,7 @@ def test_reattach_mode_switch_and_body_loss_never_jump(
     previous_link: np.ndarray | None = None
     previous_pose: RigidPose | None = None
     anchor_due = True  # t0
+    rigid_link, rotation_t0 = np.zeros(3), np.eye(3)  # mixed mode's link and body axes at its t0
     for pose, velocity, event in zip(scenario.poses, scenario.velocities_in_world, events, strict=True):
         if event == "reattach":
             link.reattach()
@@ -211,33 +163,42 @@ def test_reattach_mode_switch_and_body_loss_never_jump(
             assert not output.holding
             assert_allclose(delta, applied * dt_s, atol=ATOL_M)
             anchor_due = False
+            rigid_link = shape_link(pose.rotation, pose.position, previous_desired)
+            rotation_t0 = pose.rotation
         else:
-            # Continuity: |(R_k - R_k-1) l| <= angle |l|, plus the body's translation and the joystick.
+            # Continuity: |(R_k - R_k-1) l| <= angle |l|, plus the body's translation and the joystick
+            # (mixed mode: a projection of the rigid link's tip motion and of the joystick's).
             assert previous_pose is not None and previous_link is not None
             turn = float(np.linalg.norm(matrix_to_axis_angle(pose.rotation @ previous_pose.rotation.T)))
+            moved_link = rigid_link if link.mode == "mixed" else previous_link
             bound = (
-                turn * float(np.linalg.norm(previous_link))
+                turn * float(np.linalg.norm(moved_link))
                 + float(np.linalg.norm(pose.position - previous_pose.position))
                 + float(np.linalg.norm(applied)) * dt_s
             )
             assert float(np.linalg.norm(delta)) <= bound + ATOL_M
-        uses_joystick = link.mode == "joystick" or (link.mode == "dual" and body is not None)
-        assert_allclose(applied, velocity if uses_joystick else np.zeros(3))
+        if link.mode == "mixed" and body is not None:  # the joystick's axes of the body frame at t0
+            on_joystick_axes = np.where(DEPTH_FROM_JOYSTICK, 0.0, rotation_t0.T @ velocity)
+            assert_allclose(applied, rotation_t0 @ on_joystick_axes, atol=1e-12)
+        else:
+            uses_joystick = link.mode == "joystick" or (link.mode == "dual" and body is not None)
+            assert_allclose(applied, velocity if uses_joystick else np.zeros(3))
         previous_desired = output.desired_position_in_world
         previous_link = output.link_in_body
         previous_pose = body
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", ["body", "dual"])
+@pytest.mark.parametrize("mode", ["body", "dual", "mixed"])
 @settings(max_examples=60, deadline=None)
 @given(scenario=scenarios(), lost_steps=st.integers(1, 30), moved_while_lost=start_poses)
 def test_link_reanchors_after_body_loss_without_jump(
     mode: ControlMode, scenario: Scenario, lost_steps: int, moved_while_lost: RigidPose
 ) -> None:
     """The body pose drops out (occlusion), the participant moves meanwhile, the pose comes back:
-    the desired point holds during the loss, then continues from where it was, with a new link."""
-    link = VirtualLink(mode, scenario.start_position_in_world)
+    the desired point holds during the loss, then continues from where it was, with a new link
+    (mixed mode with every axis on the body, so that the new rigid link carries the point alone)."""
+    link = VirtualLink(mode, scenario.start_position_in_world, (True, True, True))
     for pose, velocity in zip(scenario.poses, scenario.velocities_in_world, strict=True):
         link.step(pose, velocity, scenario.dt_s)
     held = link.desired_position_in_world

@@ -1,7 +1,7 @@
 """The operator sub-commands of ``bodylink``: send a command to a running daemon, or read its status.
 
     bodylink arm|disarm|stop|reattach [--config PATH] [--timeout S]
-    bodylink mode {joystick,body,dual} [--config PATH] [--timeout S]
+    bodylink mode {joystick,body,dual,mixed} [--config PATH] [--timeout S]
     bodylink status [--config PATH] [--timeout S]
     bodylink check-joystick [--config PATH] [--timeout S] [--participant-at X Y Z]
 
@@ -25,13 +25,13 @@ from typing import Any
 
 from apps.commands import joystick_check
 from apps.commands.client import daemon_endpoints, read_state, send_command
+from common.vocabulary import MODES
 from daemon.config.models import Config
 from daemon.report.zenoh_session import ZenohError
 from protocol.commands import CommandReplyMessage
 from protocol.keys import DAEMON_COMMANDS, SESSION_COMMANDS, Keys
 
 DEFAULT_TIMEOUT_S = 2.0
-MODES = ("joystick", "body", "dual")
 COMMAND_NAMES = (*DAEMON_COMMANDS, "status", "check-joystick")
 """Every sub-command :func:`run` handles: ``if args.command in COMMAND_NAMES: return run(config, args)``."""
 

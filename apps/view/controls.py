@@ -13,8 +13,9 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from apps.commands.cli import MODES, reply_line
+from apps.commands.cli import reply_line
 from apps.commands.client import send_command
+from common.vocabulary import MODES
 from daemon.config.models import ZenohConfig
 from daemon.report.zenoh_session import ZenohError
 from protocol.commands import CommandReplyMessage

@@ -26,7 +26,7 @@ from adapters.spacemouse.config import SpaceMouseConfig
 from common.config_base import StrictModel, TransformConfig
 
 # Adapter config models import only pydantic: choosing an adapter by name imports no vendor library.
-from common.vocabulary import ControlMode
+from common.vocabulary import AxisSource, ControlMode
 from daemon.config.calibration import CALIBRATED_KEYS, AppliedCalibration
 from daemon.config.record import RecordConfig
 from daemon.config.safety import AgeLimits, SafetyConfig, Vector3
@@ -124,8 +124,21 @@ class QpConfig(StrictModel):
     )
 
 
+class MixingConfig(StrictModel):
+    """``mixed`` mode: which input moves the desired point along each axis of the body frame at t0
+    (X forward, Y to the left, Z up: the body-frame convention of the README's "Frames")."""
+
+    axes_from: tuple[AxisSource, AxisSource, AxisSource] = Field(
+        ("joystick", "body", "body"),
+        description="body | joystick for the body frame's X (depth), Y (lateral) and Z (vertical) at t0",
+    )
+
+
 class ControlConfig(StrictModel):
-    mode: ControlMode = Field("dual", description="joystick | body | dual (the paper's three modes)")
+    mode: ControlMode = Field(
+        "dual", description="joystick | body | dual (the paper's modes) | mixed (per axis: control.mixing)"
+    )
+    mixing: MixingConfig = Field(default_factory=MixingConfig)
     gain_per_s: float = Field(0.5, gt=0.0, le=5.0, description="resolved-rate gain k [1/s]")
     damping: float = Field(
         0.02, ge=0.0, le=1.0, description="damping of the pseudo-inverse (lambda, in twist units)"

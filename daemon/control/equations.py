@@ -1,4 +1,5 @@
-"""The paper's control law for the desired effector point, as pure functions.
+"""The control law for the desired effector point, as pure functions: the paper's three modes, and
+per-axis mixing.
 
 Notation (paper, Section "Teleoperation control modes"): W the world frame, E_H the body frame (thorax
 or head marker), E* the desired effector frame. ``rotation_body_in_world`` is R_{W -> E_H}(t) (maps body
@@ -52,3 +53,44 @@ def dual_link_step(
     return np.asarray(
         link_in_body + rotation_body_in_world.T @ joystick_velocity_in_world * dt_s, dtype=np.float64
     )
+
+
+def mixed_point(
+    start_point_in_world: Vec3,
+    rotation_start_body_in_world: Mat3,
+    body_tip_in_world: Vec3,
+    joystick_travel_in_world: Vec3,
+    from_body: tuple[bool, bool, bool],
+) -> Vec3:
+    """Per-axis mixing: each axis of the body frame at t0 takes its motion from one input.
+
+    ``x*(t) = x*(t0) + R0 (M (R0^T (x_B(t) - x*(t0))) + (I - M) (R0^T j(t)))`` with R0 = R_W->H(t0),
+    x_B(t) the body-mode tip (Eqs. 4-5, the link shaped at t0), j(t) the joystick's travel in W since
+    t0 (Eq. 3's integral) and M the diagonal of ``from_body``. All axes on the body is body mode, all on
+    the joystick is joystick mode (each to rounding); with a still body the joystick's axes move as in
+    dual mode.
+
+    Args:
+        start_point_in_world: x*(t0) [m].
+        rotation_start_body_in_world: R_W->H(t0), the body frame's axes at t0 in W.
+        body_tip_in_world: x_B(t) [m].
+        joystick_travel_in_world: j(t) [m].
+        from_body: per axis of the body frame at t0 (X, Y, Z), True when the body moves the point on it.
+
+    Returns:
+        x*(t) [m].
+    """
+    body_in_start = rotation_start_body_in_world.T @ (body_tip_in_world - start_point_in_world)
+    joystick_in_start = rotation_start_body_in_world.T @ joystick_travel_in_world
+    mixed = np.where(from_body, body_in_start, joystick_in_start)
+    return np.asarray(start_point_in_world + rotation_start_body_in_world @ mixed, dtype=np.float64)
+
+
+def mixed_joystick_correction(
+    rotation_start_body_in_world: Mat3, correction_in_world: Vec3, from_body: tuple[bool, bool, bool]
+) -> Vec3:
+    """The part of a correction of the desired point [m, in W] that lies on the joystick's axes (the
+    body frame at t0), in W: what the joystick's travel takes on when the safety layer clamps the
+    point, so that it does not wind up beyond the boundary (the body's axes come back by themselves)."""
+    in_start = rotation_start_body_in_world.T @ correction_in_world
+    return np.asarray(rotation_start_body_in_world @ np.where(from_body, 0.0, in_start), dtype=np.float64)

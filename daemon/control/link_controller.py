@@ -59,6 +59,9 @@ class LinkController:
         self._allowed_space = allowed_space
         self._servo_limits = servo_limits
         self.mode: ControlMode = control.mode
+        self._from_body: tuple[bool, bool, bool] = tuple(  # type: ignore[assignment]
+            source == "body" for source in control.mixing.axes_from
+        )
         self._link: VirtualLink | None = None
         self._desired_rotation_in_world: Mat3 | None = None
         self._qp: QpServo | None = None
@@ -71,7 +74,7 @@ class LinkController:
 
     def anchor(self, effector_pose_in_world: RigidPose) -> None:
         """t0: the desired pose starts at the effector, orientation held from here on (Eq. 2)."""
-        self._link = VirtualLink(self.mode, effector_pose_in_world.position)
+        self._link = VirtualLink(self.mode, effector_pose_in_world.position, self._from_body)
         self._desired_rotation_in_world = effector_pose_in_world.rotation.copy()
         self._last_raw_rad_s = None
         if self._qp is not None:

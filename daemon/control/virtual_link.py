@@ -1,4 +1,4 @@
-"""The virtual link between the body frame E_H and the desired effector point E*, in three modes.
+"""The virtual link between the body frame E_H and the desired effector point E*, in four modes.
 
 :class:`VirtualLink` keeps the little state the paper's equations need (the desired point and the
 link vector) and applies :mod:`daemon.control.equations` once per control step. It also owns the
@@ -15,7 +15,17 @@ import numpy as np
 
 from common.rotations import RigidPose, Vec3
 from common.vocabulary import ControlMode
-from daemon.control.equations import body_tip_position, dual_link_step, joystick_step, shape_link
+from daemon.control.equations import (
+    body_tip_position,
+    dual_link_step,
+    joystick_step,
+    mixed_joystick_correction,
+    mixed_point,
+    shape_link,
+)
+
+# ``mixed`` mode's default: depth (the body frame's X at t0) from the joystick, the rest from the body.
+DEPTH_FROM_JOYSTICK = (False, True, True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,18 +48,31 @@ class LinkOutput:
 
 
 class VirtualLink:
-    """Desired effector point from the body pose and the joystick (paper Eqs. 2-6).
+    """Desired effector point from the body pose and the joystick (paper Eqs. 2-6, and per-axis mixing).
 
     Args:
         mode: the initial mode.
         start_position_in_world: x_{W -> E_R}(t0), the effector position at start [m].
+        from_body: ``mixed`` mode's axes (the body frame's X, Y, Z at t0): True where the body moves
+            the point, False where the joystick does.
     """
 
-    def __init__(self, mode: ControlMode, start_position_in_world: Vec3) -> None:
+    def __init__(
+        self,
+        mode: ControlMode,
+        start_position_in_world: Vec3,
+        from_body: tuple[bool, bool, bool] = DEPTH_FROM_JOYSTICK,
+    ) -> None:
         self._mode: ControlMode = mode
+        self._from_body = from_body
         self._desired_position_in_world = np.array(start_position_in_world, dtype=np.float64)
         self._link_in_body = np.zeros(3)
         self._anchored = False
+        # ``mixed`` mode's t0: the point, the body's axes, the rigid link, and the joystick's travel since.
+        self._start_point_in_world = self._desired_position_in_world.copy()
+        self._start_rotation_in_world = np.eye(3)
+        self._start_link_in_body = np.zeros(3)
+        self._joystick_travel_in_world = np.zeros(3)
 
     @property
     def mode(self) -> ControlMode:
@@ -71,6 +94,14 @@ class VirtualLink:
         body turns back, the point comes back inside by itself.
         """
         if self._mode == "body":
+            return
+        if self._mode == "mixed":
+            if self._anchored:  # only the joystick's axes take the clamp on
+                correction = desired_position_in_world - self._desired_position_in_world
+                self._joystick_travel_in_world = self._joystick_travel_in_world + mixed_joystick_correction(
+                    self._start_rotation_in_world, correction, self._from_body
+                )
+            self._desired_position_in_world = np.array(desired_position_in_world, dtype=np.float64)
             return
         self._desired_position_in_world = np.array(desired_position_in_world, dtype=np.float64)
         if self._mode == "dual" and body_pose_in_world is not None and self._anchored:
@@ -117,6 +148,8 @@ class VirtualLink:
             return self._output(zero, holding=True)
 
         rotation, position = body_pose_in_world.rotation, body_pose_in_world.position
+        if self._mode == "mixed":
+            return self._mixed_step(rotation, position, joystick_velocity_in_world, dt_s)
         if not self._anchored:
             self._link_in_body = shape_link(rotation, position, self._desired_position_in_world)
             self._anchored = True
@@ -127,6 +160,32 @@ class VirtualLink:
             )
             applied = np.asarray(joystick_velocity_in_world, dtype=np.float64)
         self._desired_position_in_world = body_tip_position(rotation, position, self._link_in_body)
+        return self._output(applied, holding=False)
+
+    def _mixed_step(
+        self, rotation: np.ndarray, position: Vec3, joystick_velocity_in_world: Vec3, dt_s: float
+    ) -> LinkOutput:
+        if not self._anchored:  # t0: the body's axes now, the link to the desired point, no travel yet
+            self._start_point_in_world = self._desired_position_in_world.copy()
+            self._start_rotation_in_world = np.array(rotation, dtype=np.float64)
+            self._start_link_in_body = shape_link(rotation, position, self._desired_position_in_world)
+            self._joystick_travel_in_world = np.zeros(3)
+            self._anchored = True
+        self._joystick_travel_in_world = joystick_step(
+            self._joystick_travel_in_world, joystick_velocity_in_world, dt_s
+        )
+        body_tip = body_tip_position(rotation, position, self._start_link_in_body)
+        self._desired_position_in_world = mixed_point(
+            self._start_point_in_world,
+            self._start_rotation_in_world,
+            body_tip,
+            self._joystick_travel_in_world,
+            self._from_body,
+        )
+        # What the display draws: the body to the desired point, in the body frame (x_H->E*).
+        self._link_in_body = shape_link(rotation, position, self._desired_position_in_world)
+        velocity = np.asarray(joystick_velocity_in_world, dtype=np.float64)
+        applied = mixed_joystick_correction(self._start_rotation_in_world, velocity, self._from_body)
         return self._output(applied, holding=False)
 
     def _output(self, applied_velocity: Vec3, holding: bool) -> LinkOutput:

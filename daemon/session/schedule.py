@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from daemon.config.session import SessionMode
 
-MODE_TITLES: dict[str, str] = {"joystick": "Joystick", "body": "Body", "dual": "Dual"}
+MODE_TITLES: dict[str, str] = {"joystick": "Joystick", "body": "Body", "dual": "Dual", "mixed": "Mixed"}
 
 
 @dataclass(frozen=True, slots=True)
