@@ -73,6 +73,10 @@ RUNS: dict[str, tuple[dict[str, Any], list[str]]] = {
         {"zenoh": {"listen": ["<free>"]}, "task": {"sphere_targets": SHORT_SPHERE_TARGETS}},
         ["--mode", "dual"],
     ),
+    "mixed": (
+        {"zenoh": {"enabled": False}, "task": {"sphere_targets": SHORT_SPHERE_TARGETS}},
+        ["--mode", "mixed"],
+    ),
     "jaco2": (
         {
             "zenoh": {"enabled": False},
@@ -163,6 +167,7 @@ def check_summary_shape(
         ("joystick", "joystick", "gen3"),
         ("body", "body", "gen3"),
         ("dual", "dual", "gen3"),
+        ("mixed", "mixed", "gen3"),
         ("jaco2", "dual", "jaco2"),
     ],
 )

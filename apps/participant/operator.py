@@ -10,6 +10,10 @@ link, target), with a visuomotor delay. What it does:
   lets go inside the deadband;
 - **dual mode**: a fast body rotation first, then joystick corrections (mostly depth) while the body
   keeps adjusting, as the paper observed;
+- **mixed mode** (per-axis mixing, ``control.mixing``, which it has been told): both at once, each on
+  its own axes of its body frame (its stance's: forward, left, up): the body turns for the body's
+  axes, the hand pushes for the joystick's, and the body never steps (the mode is for people who
+  cannot lean forward);
 - always sways a little while standing;
 - asks to arm the daemon shortly after the session starts (``arm_after_s``), through the same
   command queue as a button or the command line, and again every 0.5 s until armed once; after a
@@ -44,6 +48,7 @@ from adapters.joystick_mapping import JoystickMappingConfig, axes_matrix
 from adapters.loopback.config import SimulatedOperatorConfig
 from apps.participant.thorax import Floats3, Floats4, Stance, Sway, ThoraxKinematics
 from apps.participant.traits import DEFAULT_TRAITS, ParticipantTraits, trial_rank
+from common.vocabulary import AxisSource
 from protocol.session import SessionMessage
 from protocol.state import StateMessage
 
@@ -105,6 +110,7 @@ class SimulatedOperator:
         submit_command: the daemon's command queue entry (``submit(name, argument, origin)``);
             None: the participant never arms.
         traits: the dual-mode preference and the learning across trials (defaults: neither).
+        mixing_axes_from: ``control.mixing.axes_from``, the axes of mixed mode (the daemon's).
     """
 
     def __init__(
@@ -113,9 +119,12 @@ class SimulatedOperator:
         joystick_mapping: JoystickMappingConfig,
         submit_command: Callable[..., object] | None = None,
         traits: ParticipantTraits = DEFAULT_TRAITS,
+        mixing_axes_from: tuple[AxisSource, AxisSource, AxisSource] = ("joystick", "body", "body"),
     ) -> None:
         self.config = config
         self.traits = traits
+        self._from_body = tuple(source == "body" for source in mixing_axes_from)
+        self._body_axes: tuple[Floats3, Floats3, Floats3] | None = None  # the stance's, once it stands
         # What the traits make of the trial under way (its rank in its mode); all 1.0 by default,
         # and a product by 1.0 is exact: the default participant is the same bit for bit.
         self._reaction_scale = 1.0
@@ -179,6 +188,8 @@ class SimulatedOperator:
             marker = effector + np.array(self.config.thorax_offset_from_effector_m)
             self._stance = Stance.facing(marker, effector)
             self._thorax = ThoraxKinematics(self._stance)
+            rotation = self._stance.neutral_marker_in_world.rotation
+            self._body_axes = tuple(_floats3(rotation[:, k]) for k in range(3))  # type: ignore[assignment]
             self._t_s = state.t
         self._seen.append(state)
         self._maybe_arm(state)
@@ -341,12 +352,14 @@ class SimulatedOperator:
         """Posture rate [rad/s, m/s] and joystick deflection wanted for the perceived error [m]."""
         mode = state.mode
         rate, deflection = _NO_RATE, _NO_DEFLECTION
-        if mode in ("body", "dual") and self._thorax is not None:
+        body_error = hand_error = error
+        if mode == "mixed":
+            body_error, hand_error = self._split_by_axes(error)
+        if mode in ("body", "dual", "mixed") and self._thorax is not None:
             # Dual mode: the participants turned but did not step; the joystick did the depth.
             step_weight = 0.3 if mode == "body" else 0.0
             gain = self.config.body_gain_per_s * self._body_gain_scale
             gain *= 1.0 if self._settled_since_s is None else 0.5
-            body_error = error
             if mode == "dual" and self._body_share < 1.0:
                 body_error = self._dual_body_error(state.desired_position_in_world, error)
             tip_velocity = (body_error[0] * gain, body_error[1] * gain, body_error[2] * gain)
@@ -355,17 +368,31 @@ class SimulatedOperator:
             moving = max(abs(posture_rate[0]), abs(posture_rate[1]), abs(posture_rate[2])) > SETTLED_RATE
             if not moving and self._settled_since_s is None and t_s - self._react_at_s > 0.3:
                 self._settled_since_s = t_s
-        if mode == "joystick" or (mode == "dual" and self._settled_since_s is not None):
+        if mode in ("joystick", "mixed") or (mode == "dual" and self._settled_since_s is not None):
             full_m = self.config.joystick_full_deflection_error_m
             push = (
-                _clip(error[0] / full_m, 1.0),
-                _clip(error[1] / full_m, 1.0),
-                _clip(error[2] / full_m, 1.0),
+                _clip(hand_error[0] / full_m, 1.0),
+                _clip(hand_error[1] / full_m, 1.0),
+                _clip(hand_error[2] / full_m, 1.0),
             )
             deflection = tuple(  # type: ignore[assignment]
                 _clip(a * push[0] + b * push[1] + c * push[2], 1.0) for a, b, c in self._world_to_device
             )
         return rate, deflection
+
+    def _split_by_axes(self, error: Floats3) -> tuple[Floats3, Floats3]:
+        """Mixed mode: the error [m] on the body's axes and the rest, on the joystick's (in W)."""
+        axes = self._body_axes
+        if axes is None:
+            return error, error
+        body = [0.0, 0.0, 0.0]
+        for axis, from_body in zip(axes, self._from_body, strict=True):
+            if from_body:
+                along = axis[0] * error[0] + axis[1] * error[1] + axis[2] * error[2]
+                body[0] += along * axis[0]
+                body[1] += along * axis[1]
+                body[2] += along * axis[2]
+        return (body[0], body[1], body[2]), (error[0] - body[0], error[1] - body[1], error[2] - body[2])
 
     def _dual_body_error(self, desired: Floats3, error: Floats3) -> Floats3:
         """The error [m] the body corrects in dual mode with a body share under 1: first toward the
