@@ -8,9 +8,13 @@ loop:
   max_dt_s: 0.05          # longest step the integrators accept after a late tick [s]
 
 control:
-  mode: dual              # joystick | body | dual (the paper's modes) | mixed (per axis, below)
+  mode: dual              # joystick | body | dual (the paper's modes) | mixed | bubble (below)
   mixing:                 # mixed mode: where each axis of the body frame at t0 (X forward, Y left, Z up) moves from
     axes_from: [joystick, body, body]   # depth on the joystick; lateral and vertical from the body
+  bubble:                 # bubble mode: the body alone
+    zone_deg: 10.0        # inside this turn of the body since t0 the link is rigid (body mode) [deg]
+    zone_m: 0.03          # ... and inside this displacement of the body since t0 [m]
+    rate_per_s: 2.0       # past it, the tip moves at this rate per metre it leads the zone's border [1/s]
   gain_per_s: 0.5         # resolved-rate gain k [1/s] (the paper's value)
   damping: 0.02           # damping of the pseudo-inverse
   joint_speed_limit_rad_s: 0.5

@@ -1,13 +1,13 @@
 """The ``bodylink`` command line.
 
-    bodylink run [--config PATH] [--mode joystick|body|dual|mixed] [--clock real|sim] [--duration S]
+    bodylink run [--config PATH] [--mode joystick|body|dual|mixed|bubble] [--clock real|sim] [--duration S]
                  [--summary PATH]
     bodylink check-config [--config PATH]
     bodylink bridge {body,joystick} [--config PATH] [--name NAME] [--rate-hz HZ]
     bodylink schema [--config PATH] [--out DIR]
     bodylink record-info PATH [--repair [--out OUT | --in-place]]
     bodylink arm | disarm | stop | reattach | status [--config PATH] [--timeout S]
-    bodylink mode {joystick,body,dual,mixed} [--config PATH] [--timeout S]
+    bodylink mode {joystick,body,dual,mixed,bubble} [--config PATH] [--timeout S]
     bodylink check-joystick [--config PATH] [--timeout S] [--participant-at X Y Z]
     bodylink calibrate --backend loopback --out FILE [--config PATH] [--poses N] [--noise-m S] ...
 

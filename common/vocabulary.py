@@ -12,10 +12,11 @@ from __future__ import annotations
 
 from typing import Literal
 
-ControlMode = Literal["joystick", "body", "dual", "mixed"]
-"""How the virtual link is driven: the paper's three modes, and ``mixed`` (each axis of the body frame
-at t0 from the body or from the joystick, ``control.mixing``)."""
-MODES: tuple[ControlMode, ...] = ("joystick", "body", "dual", "mixed")
+ControlMode = Literal["joystick", "body", "dual", "mixed", "bubble"]
+"""How the virtual link is driven: the paper's three modes; ``mixed`` (each axis of the body frame at t0
+from the body or from the joystick, ``control.mixing``); ``bubble`` (the body alone: rigid inside a
+neutral zone of posture, past it the excess drives the tip at a rate, ``control.bubble``)."""
+MODES: tuple[ControlMode, ...] = ("joystick", "body", "dual", "mixed", "bubble")
 PAPER_MODES: tuple[ControlMode, ...] = ("joystick", "body", "dual")
 
 AxisSource = Literal["body", "joystick"]

@@ -90,6 +90,17 @@ class ArmPointMessage(_Frozen):
     radius_m: float = Field(ge=0.0, description="the sphere kept out of every box [m]")
 
 
+class BubbleMessage(_Frozen):
+    """Bubble mode: where the body is with respect to the neutral zone around its pose at t0 (the
+    headset may draw the zone and show when the tip moves at a rate)."""
+
+    turn_deg: float = Field(ge=0.0, description="the body's turn since the link was attached [deg]")
+    displacement_m: float = Field(ge=0.0, description="the body's displacement since then [m]")
+    zone_deg: float = Field(gt=0.0, description="the zone's turn (control.bubble.zone_deg) [deg]")
+    zone_m: float = Field(gt=0.0, description="the zone's displacement (control.bubble.zone_m) [m]")
+    past_zone: bool = Field(description="past the zone: the excess drives the link's tip at the rate")
+
+
 class KeepOutMessage(_Frozen):
     """What the QP servo keeps apart this tick: every box and every arm point."""
 
@@ -140,6 +151,9 @@ class StateMessage(_Frozen):
     joint_positions: tuple[float, ...] = Field(description="measured joint angles, joint_1 first [rad]")
     joint_velocity_command: tuple[float, ...] = Field(description="joint velocities sent this tick [rad/s]")
     target: TargetMessage | None = Field(description="the current target, null when none is shown")
+    bubble: BubbleMessage | None = Field(
+        None, description="bubble mode's zone and where the body is in it; null in the other modes"
+    )
     keep_out: KeepOutMessage | None = Field(
         None,
         description="the QP servo's keep-out boxes (body boxes at this tick's body pose, or the last one "

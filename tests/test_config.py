@@ -73,7 +73,7 @@ BAD_CONFIGS: dict[str, tuple[str, list[str]]] = {
     ),
     "bad_enum_mode": (
         "control:\n  mode: telepathy\n",
-        ["control.mode = 'telepathy'", "must be 'joystick', 'body', 'dual' or 'mixed'"],
+        ["control.mode = 'telepathy'", "must be 'joystick', 'body', 'dual', 'mixed' or 'bubble'"],
     ),
     "bad_enum_robot_model": (
         "robot:\n  model: gen4\n",
@@ -223,7 +223,7 @@ def test_installed_console_script_rejects_a_bad_config(tmp_path: Path) -> None:
     )
     assert completed.returncode == EXIT_CONFIG
     assert completed.stdout == ""
-    expected = f"{path}: control.mode = 'telepathy': must be 'joystick', 'body', 'dual' or 'mixed'"
+    expected = f"{path}: control.mode = 'telepathy': must be 'joystick', 'body', 'dual', 'mixed' or 'bubble'"
     assert expected in completed.stderr
 
 

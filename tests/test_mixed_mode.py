@@ -21,7 +21,7 @@ from common.vocabulary import ControlMode
 from daemon.config import parse_config
 from daemon.config.loader import ConfigError
 from daemon.control.equations import mixed_point, shape_link
-from daemon.control.virtual_link import DEPTH_FROM_JOYSTICK, VirtualLink
+from daemon.control.virtual_link import DEPTH_FROM_JOYSTICK, ModeParameters, VirtualLink
 
 ATOL_M = 1e-9
 axes = st.tuples(st.booleans(), st.booleans(), st.booleans())
@@ -30,7 +30,7 @@ axes = st.tuples(st.booleans(), st.booleans(), st.booleans())
 def _run(
     mode: ControlMode, scenario: Scenario, from_body: tuple[bool, bool, bool] = DEPTH_FROM_JOYSTICK
 ) -> np.ndarray:
-    link = VirtualLink(mode, scenario.start_position_in_world, from_body)
+    link = VirtualLink(mode, scenario.start_position_in_world, ModeParameters(from_body))
     desired = []
     for pose, velocity in zip(scenario.poses, scenario.velocities_in_world, strict=True):
         output = link.step(pose, velocity, scenario.dt_s)

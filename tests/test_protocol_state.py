@@ -68,6 +68,13 @@ def state_document(**overrides: Any) -> dict[str, Any]:
         "joint_positions": [0.0, 0.26, 3.14, -2.27, 0.0, 0.96, 1.57],
         "joint_velocity_command": [0.01, -0.02, 0.0, 0.03, 0.0, 0.0, -0.01],
         "target": {"index": 3, "position_in_world": [0.6, 0.1, 0.5], "radius": 0.02},
+        "bubble": {
+            "turn_deg": 12.5,
+            "displacement_m": 0.01,
+            "zone_deg": 10.0,
+            "zone_m": 0.03,
+            "past_zone": True,
+        },
         "keep_out": {
             "boxes": [
                 {

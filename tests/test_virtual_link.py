@@ -23,7 +23,7 @@ from numpy.testing import assert_allclose
 from common.rotations import RigidPose, axis_angle_to_matrix, matrix_to_axis_angle
 from common.vocabulary import MODES, ControlMode
 from daemon.control.equations import shape_link
-from daemon.control.virtual_link import DEPTH_FROM_JOYSTICK, VirtualLink
+from daemon.control.virtual_link import DEPTH_FROM_JOYSTICK, ModeParameters, VirtualLink
 
 ATOL_M = 1e-9
 
@@ -171,8 +171,11 @@ def test_reattach_mode_switch_and_body_loss_never_jump(
             assert previous_pose is not None and previous_link is not None
             turn = float(np.linalg.norm(matrix_to_axis_angle(pose.rotation @ previous_pose.rotation.T)))
             moved_link = rigid_link if link.mode == "mixed" else previous_link
+            # Bubble mode: the held rotation turns no more than the body, and the rate adds at most
+            # k |R - R_c| |l| dt <= 2 k |l| dt.
+            drift = 2.0 * ModeParameters().bubble_rate_per_s * dt_s if link.mode == "bubble" else 0.0
             bound = (
-                turn * float(np.linalg.norm(moved_link))
+                (turn + drift) * float(np.linalg.norm(moved_link))
                 + float(np.linalg.norm(pose.position - previous_pose.position))
                 + float(np.linalg.norm(applied)) * dt_s
             )
@@ -189,7 +192,7 @@ def test_reattach_mode_switch_and_body_loss_never_jump(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", ["body", "dual", "mixed"])
+@pytest.mark.parametrize("mode", ["body", "dual", "mixed", "bubble"])
 @settings(max_examples=60, deadline=None)
 @given(scenario=scenarios(), lost_steps=st.integers(1, 30), moved_while_lost=start_poses)
 def test_link_reanchors_after_body_loss_without_jump(
@@ -197,8 +200,10 @@ def test_link_reanchors_after_body_loss_without_jump(
 ) -> None:
     """The body pose drops out (occlusion), the participant moves meanwhile, the pose comes back:
     the desired point holds during the loss, then continues from where it was, with a new link
-    (mixed mode with every axis on the body, so that the new rigid link carries the point alone)."""
-    link = VirtualLink(mode, scenario.start_position_in_world, (True, True, True))
+    (mixed mode with every axis on the body and a bubble larger than any turn, so that the new rigid
+    link carries the point alone)."""
+    everything_rigid = ModeParameters((True, True, True), bubble_zone_rad=np.pi, bubble_zone_m=1e6)
+    link = VirtualLink(mode, scenario.start_position_in_world, everything_rigid)
     for pose, velocity in zip(scenario.poses, scenario.velocities_in_world, strict=True):
         link.step(pose, velocity, scenario.dt_s)
     held = link.desired_position_in_world

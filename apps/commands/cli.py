@@ -1,7 +1,7 @@
 """The operator sub-commands of ``bodylink``: send a command to a running daemon, or read its status.
 
     bodylink arm|disarm|stop|reattach [--config PATH] [--timeout S]
-    bodylink mode {joystick,body,dual,mixed} [--config PATH] [--timeout S]
+    bodylink mode {joystick,body,dual,mixed,bubble} [--config PATH] [--timeout S]
     bodylink status [--config PATH] [--timeout S]
     bodylink check-joystick [--config PATH] [--timeout S] [--participant-at X Y Z]
 

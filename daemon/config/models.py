@@ -134,11 +134,31 @@ class MixingConfig(StrictModel):
     )
 
 
+class BubbleConfig(StrictModel):
+    """``bubble`` mode: the neutral zone of the body's turn since t0, and the rate past it."""
+
+    zone_deg: float = Field(
+        10.0, gt=0.0, le=90.0, description="inside this turn of the body since t0 the link is rigid [deg]"
+    )
+    zone_m: float = Field(
+        0.03,
+        gt=0.0,
+        le=0.5,
+        description="inside this displacement of the body since t0 the link is rigid [m]",
+    )
+    rate_per_s: float = Field(
+        2.0, gt=0.0, le=10.0, description="past the zone: the tip's velocity per metre of its lead [1/s]"
+    )
+
+
 class ControlConfig(StrictModel):
     mode: ControlMode = Field(
-        "dual", description="joystick | body | dual (the paper's modes) | mixed (per axis: control.mixing)"
+        "dual",
+        description="joystick | body | dual (the paper's modes) | mixed (per axis: control.mixing) | "
+        "bubble (body alone, rate past a zone: control.bubble)",
     )
     mixing: MixingConfig = Field(default_factory=MixingConfig)
+    bubble: BubbleConfig = Field(default_factory=BubbleConfig)
     gain_per_s: float = Field(0.5, gt=0.0, le=5.0, description="resolved-rate gain k [1/s]")
     damping: float = Field(
         0.02, ge=0.0, le=1.0, description="damping of the pseudo-inverse (lambda, in twist units)"

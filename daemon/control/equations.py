@@ -1,5 +1,5 @@
 """The control law for the desired effector point, as pure functions: the paper's three modes, and
-per-axis mixing.
+per-axis mixing and the bubble.
 
 Notation (paper, Section "Teleoperation control modes"): W the world frame, E_H the body frame (thorax
 or head marker), E* the desired effector frame. ``rotation_body_in_world`` is R_{W -> E_H}(t) (maps body
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.rotations import Mat3, Vec3
+from common.rotations import Mat3, Vec3, axis_angle_to_matrix, matrix_to_axis_angle
 
 
 def shape_link(rotation_body_in_world: Mat3, position_body_in_world: Vec3, point_in_world: Vec3) -> Vec3:
@@ -94,3 +94,63 @@ def mixed_joystick_correction(
     point, so that it does not wind up beyond the boundary (the body's axes come back by themselves)."""
     in_start = rotation_start_body_in_world.T @ correction_in_world
     return np.asarray(rotation_start_body_in_world @ np.where(from_body, 0.0, in_start), dtype=np.float64)
+
+
+def bubble_rotation(
+    rotation_start_body_in_world: Mat3, rotation_body_in_world: Mat3, zone_rad: float
+) -> tuple[Mat3, float]:
+    """Bubble mode: the body's rotation held to the neutral zone around its rotation at t0.
+
+    With phi = log(R0^T R(t)) (the body's turn since t0, in its frame at t0) and |phi| its angle: inside
+    the zone (|phi| <= zone) R(t) itself, exactly; past it ``R_c = R0 Exp(phi zone / |phi|)``, the posture
+    on the zone's border in the same direction.
+
+    Returns:
+        R_c, and the body's turn since t0, |phi| [rad].
+    """
+    turn = matrix_to_axis_angle(rotation_start_body_in_world.T @ rotation_body_in_world)
+    angle = float(np.linalg.norm(turn))
+    if angle <= zone_rad:
+        return rotation_body_in_world, angle
+    return rotation_start_body_in_world @ axis_angle_to_matrix(turn * (zone_rad / angle)), angle
+
+
+def bubble_position(
+    position_start_body_in_world: Vec3, position_body_in_world: Vec3, zone_m: float
+) -> tuple[Vec3, float]:
+    """Bubble mode: the body's position held to the neutral zone (a ball of ``zone_m`` [m]) around its
+    position at t0: ``p(t)`` itself, exactly, inside; past it the point of the ball's surface toward it.
+
+    Returns:
+        p_c [m], and the body's displacement since t0 [m].
+    """
+    offset = position_body_in_world - position_start_body_in_world
+    distance = float(np.linalg.norm(offset))
+    if distance <= zone_m:
+        return position_body_in_world, distance
+    return np.asarray(position_start_body_in_world + offset * (zone_m / distance), dtype=np.float64), distance
+
+
+def bubble_link_step(
+    link_in_body: Vec3,
+    rotation_body_in_world: Mat3,
+    position_body_in_world: Vec3,
+    rotation_held_in_world: Mat3,
+    position_held_in_world: Vec3,
+    rate_per_s: float,
+    dt_s: float,
+) -> Vec3:
+    """Bubble mode, one step past the zone: the excess posture drives the link's tip at a rate.
+
+    The tip the body would put with the link rigid, ``x_B = R l + p``, leads the held one,
+    ``x_c = R_c l + p_c``; that lead times the rate gain is the tip's velocity ``v_B = k (x_B - x_c)``
+    [m/s], which grows the link as dual mode's joystick does (Eq. 6): ``l(t + dt) = l(t) + R_c^T v_B dt``.
+    It is zero on the zone's border, so the motion starts smoothly.
+
+    Returns:
+        The new link in the body frame [m].
+    """
+    lead = (rotation_body_in_world - rotation_held_in_world) @ link_in_body + (
+        position_body_in_world - position_held_in_world
+    )
+    return np.asarray(link_in_body + rotation_held_in_world.T @ (rate_per_s * lead) * dt_s, dtype=np.float64)

@@ -29,7 +29,7 @@ from daemon.control.keep_out_view import KeepOutView
 from daemon.control.qp_servo import Failed, QpServo
 from daemon.control.resolved_rate import ServoLimits, resolved_rate
 from daemon.control.robot_model import RobotModel
-from daemon.control.virtual_link import LinkOutput, VirtualLink
+from daemon.control.virtual_link import LinkOutput, ModeParameters, VirtualLink
 from daemon.sense.input_frame import InputFrame
 
 
@@ -59,8 +59,12 @@ class LinkController:
         self._allowed_space = allowed_space
         self._servo_limits = servo_limits
         self.mode: ControlMode = control.mode
-        self._from_body: tuple[bool, bool, bool] = tuple(  # type: ignore[assignment]
+        from_body: tuple[bool, bool, bool] = tuple(  # type: ignore[assignment]
             source == "body" for source in control.mixing.axes_from
+        )
+        bubble = control.bubble
+        self._mode_parameters = ModeParameters(
+            from_body, float(np.deg2rad(bubble.zone_deg)), bubble.rate_per_s, bubble.zone_m
         )
         self._link: VirtualLink | None = None
         self._desired_rotation_in_world: Mat3 | None = None
@@ -74,7 +78,7 @@ class LinkController:
 
     def anchor(self, effector_pose_in_world: RigidPose) -> None:
         """t0: the desired pose starts at the effector, orientation held from here on (Eq. 2)."""
-        self._link = VirtualLink(self.mode, effector_pose_in_world.position, self._from_body)
+        self._link = VirtualLink(self.mode, effector_pose_in_world.position, self._mode_parameters)
         self._desired_rotation_in_world = effector_pose_in_world.rotation.copy()
         self._last_raw_rad_s = None
         if self._qp is not None:

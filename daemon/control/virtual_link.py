@@ -1,4 +1,4 @@
-"""The virtual link between the body frame E_H and the desired effector point E*, in four modes.
+"""The virtual link between the body frame E_H and the desired effector point E*, in five modes.
 
 :class:`VirtualLink` keeps the little state the paper's equations need (the desired point and the
 link vector) and applies :mod:`daemon.control.equations` once per control step. It also owns the
@@ -17,6 +17,9 @@ from common.rotations import RigidPose, Vec3
 from common.vocabulary import ControlMode
 from daemon.control.equations import (
     body_tip_position,
+    bubble_link_step,
+    bubble_position,
+    bubble_rotation,
     dual_link_step,
     joystick_step,
     mixed_joystick_correction,
@@ -26,6 +29,24 @@ from daemon.control.equations import (
 
 # ``mixed`` mode's default: depth (the body frame's X at t0) from the joystick, the rest from the body.
 DEPTH_FROM_JOYSTICK = (False, True, True)
+
+
+@dataclass(frozen=True, slots=True)
+class ModeParameters:
+    """What the modes beyond the paper's are configured with (``control.mixing``, ``control.bubble``).
+
+    Attributes:
+        from_body: ``mixed`` mode's axes (the body frame's X, Y, Z at t0): True where the body moves
+            the point, False where the joystick does.
+        bubble_zone_rad: ``bubble`` mode's neutral zone, the body's turn since t0 [rad].
+        bubble_rate_per_s: ``bubble`` mode's rate past the zone [1/s].
+        bubble_zone_m: ``bubble`` mode's neutral zone, the body's displacement since t0 [m].
+    """
+
+    from_body: tuple[bool, bool, bool] = DEPTH_FROM_JOYSTICK
+    bubble_zone_rad: float = float(np.deg2rad(10.0))
+    bubble_rate_per_s: float = 2.0
+    bubble_zone_m: float = 0.03
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,6 +66,25 @@ class LinkOutput:
     link_in_body: Vec3
     joystick_velocity_in_world: Vec3
     holding: bool
+    bubble: BubbleState | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class BubbleState:
+    """Where the body is with respect to bubble mode's neutral zone (around its pose at t0).
+
+    Attributes:
+        turn_rad: the body's turn since t0 [rad].
+        displacement_m: the body's displacement since t0 [m].
+        zone_rad, zone_m: the zone (``control.bubble``) [rad, m].
+        past_zone: either is past the zone: the excess drives the tip at the rate.
+    """
+
+    turn_rad: float
+    displacement_m: float
+    zone_rad: float
+    zone_m: float
+    past_zone: bool
 
 
 class VirtualLink:
@@ -53,24 +93,29 @@ class VirtualLink:
     Args:
         mode: the initial mode.
         start_position_in_world: x_{W -> E_R}(t0), the effector position at start [m].
-        from_body: ``mixed`` mode's axes (the body frame's X, Y, Z at t0): True where the body moves
-            the point, False where the joystick does.
+        parameters: the mixed and bubble modes' own (None: the defaults).
     """
 
     def __init__(
         self,
         mode: ControlMode,
         start_position_in_world: Vec3,
-        from_body: tuple[bool, bool, bool] = DEPTH_FROM_JOYSTICK,
+        parameters: ModeParameters | None = None,
     ) -> None:
         self._mode: ControlMode = mode
-        self._from_body = from_body
+        self._parameters = parameters = parameters or ModeParameters()
+        self._from_body = parameters.from_body
         self._desired_position_in_world = np.array(start_position_in_world, dtype=np.float64)
         self._link_in_body = np.zeros(3)
         self._anchored = False
-        # ``mixed`` mode's t0: the point, the body's axes, the rigid link, and the joystick's travel since.
+        # ``mixed`` mode's t0: the point, the body's axes, the rigid link, and the joystick's travel since
+        # (the body's axes at t0 are the bubble's centre too).
         self._start_point_in_world = self._desired_position_in_world.copy()
         self._start_rotation_in_world = np.eye(3)
+        self._start_body_position_in_world = np.zeros(3)  # the bubble's centre, with the rotation
+        self._held_rotation_in_world = np.eye(3)  # bubble mode: the body's pose held to the zone
+        self._held_position_in_world = np.zeros(3)
+        self.bubble: BubbleState | None = None  # bubble mode: the last step's
         self._start_link_in_body = np.zeros(3)
         self._joystick_travel_in_world = np.zeros(3)
 
@@ -104,10 +149,14 @@ class VirtualLink:
             self._desired_position_in_world = np.array(desired_position_in_world, dtype=np.float64)
             return
         self._desired_position_in_world = np.array(desired_position_in_world, dtype=np.float64)
-        if self._mode == "dual" and body_pose_in_world is not None and self._anchored:
-            self._link_in_body = shape_link(
-                body_pose_in_world.rotation, body_pose_in_world.position, self._desired_position_in_world
-            )
+        if self._mode in ("dual", "bubble") and body_pose_in_world is not None and self._anchored:
+            # The bubble's rate grows the link as the joystick does in dual mode: reshaped the same way,
+            # from the pose that carries the link (held to the zone).
+            if self._mode == "bubble":
+                rotation, position = self._held_rotation_in_world, self._held_position_in_world
+            else:
+                rotation, position = body_pose_in_world.rotation, body_pose_in_world.position
+            self._link_in_body = shape_link(rotation, position, self._desired_position_in_world)
 
     def reattach(self) -> None:
         """Reshape the link at the next step (new t0), keeping the desired point where it is."""
@@ -152,8 +201,12 @@ class VirtualLink:
             return self._mixed_step(rotation, position, joystick_velocity_in_world, dt_s)
         if not self._anchored:
             self._link_in_body = shape_link(rotation, position, self._desired_position_in_world)
+            self._start_rotation_in_world = np.array(rotation, dtype=np.float64)
+            self._start_body_position_in_world = np.array(position, dtype=np.float64)
             self._anchored = True
         applied = zero
+        if self._mode == "bubble":
+            return self._bubble_step(rotation, position, dt_s)
         if self._mode == "dual":
             self._link_in_body = dual_link_step(
                 self._link_in_body, rotation, joystick_velocity_in_world, dt_s
@@ -161,6 +214,30 @@ class VirtualLink:
             applied = np.asarray(joystick_velocity_in_world, dtype=np.float64)
         self._desired_position_in_world = body_tip_position(rotation, position, self._link_in_body)
         return self._output(applied, holding=False)
+
+    def _bubble_step(self, rotation: np.ndarray, position: Vec3, dt_s: float) -> LinkOutput:
+        parameters = self._parameters
+        held, turn_rad = bubble_rotation(self._start_rotation_in_world, rotation, parameters.bubble_zone_rad)
+        held_position, displacement_m = bubble_position(
+            self._start_body_position_in_world, position, parameters.bubble_zone_m
+        )
+        self._held_rotation_in_world, self._held_position_in_world = held, held_position
+        past_zone = turn_rad > parameters.bubble_zone_rad or displacement_m > parameters.bubble_zone_m
+        self.bubble = BubbleState(
+            turn_rad, displacement_m, parameters.bubble_zone_rad, parameters.bubble_zone_m, past_zone
+        )
+        if past_zone:
+            self._link_in_body = bubble_link_step(
+                self._link_in_body,
+                rotation,
+                position,
+                held,
+                held_position,
+                parameters.bubble_rate_per_s,
+                dt_s,
+            )
+        self._desired_position_in_world = body_tip_position(held, held_position, self._link_in_body)
+        return self._output(np.zeros(3), holding=False)
 
     def _mixed_step(
         self, rotation: np.ndarray, position: Vec3, joystick_velocity_in_world: Vec3, dt_s: float
@@ -194,4 +271,5 @@ class VirtualLink:
             link_in_body=self._link_in_body.copy(),
             joystick_velocity_in_world=np.array(applied_velocity, dtype=np.float64),
             holding=holding,
+            bubble=self.bubble if self._mode == "bubble" and not holding else None,
         )

@@ -28,8 +28,20 @@ from common.vocabulary import ControlMode
 from daemon.config.safety import AgeLimits
 from daemon.sense.input_frame import InputFrame
 
-USES_BODY: dict[ControlMode, bool] = {"joystick": False, "body": True, "dual": True, "mixed": True}
-USES_JOYSTICK: dict[ControlMode, bool] = {"joystick": True, "body": False, "dual": True, "mixed": True}
+USES_BODY: dict[ControlMode, bool] = {
+    "joystick": False,
+    "body": True,
+    "dual": True,
+    "mixed": True,
+    "bubble": True,
+}
+USES_JOYSTICK: dict[ControlMode, bool] = {
+    "joystick": True,
+    "body": False,
+    "dual": True,
+    "mixed": True,
+    "bubble": False,
+}
 _STOPPING_JOYSTICK_STATES = ("unhealthy", "decelerate", "zero", "lost")
 # Body health reports that mean the poses themselves are wrong, not just absent: the source is
 # dropped at once (a controlled stop). Every other report (occluded, missing, no frames, stale, a

@@ -12,12 +12,13 @@ from pydantic import BaseModel
 from common.reasons import LimitReason, with_detail
 from common.vocabulary import ControlMode, Status
 from daemon.control.keep_out_view import KeepOutView
-from daemon.control.virtual_link import LinkOutput
+from daemon.control.virtual_link import BubbleState, LinkOutput
 from daemon.sense.input_frame import InputFrame
 from protocol.state import (
     SCHEMA_VERSION,
     ArmPointMessage,
     BoxMessage,
+    BubbleMessage,
     KeepOutMessage,
     PoseMessage,
     SourceMessage,
@@ -203,5 +204,17 @@ def build_state(
         joint_positions=joints,
         joint_velocity_command=sent,
         target=target,
+        bubble=None if link_output.bubble is None else _bubble(link_output.bubble),
         keep_out=None if keep_out is None else _keep_out(keep_out, reasons, keep_out_tally or KeepOutTally()),
+    )
+
+
+def _bubble(bubble: BubbleState) -> BubbleMessage:
+    return construct(
+        BubbleMessage,
+        turn_deg=math.degrees(bubble.turn_rad),
+        displacement_m=bubble.displacement_m,
+        zone_deg=math.degrees(bubble.zone_rad),
+        zone_m=bubble.zone_m,
+        past_zone=bubble.past_zone,
     )

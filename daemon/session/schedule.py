@@ -11,7 +11,13 @@ from dataclasses import dataclass
 
 from daemon.config.session import SessionMode
 
-MODE_TITLES: dict[str, str] = {"joystick": "Joystick", "body": "Body", "dual": "Dual", "mixed": "Mixed"}
+MODE_TITLES: dict[str, str] = {
+    "joystick": "Joystick",
+    "body": "Body",
+    "dual": "Dual",
+    "mixed": "Mixed",
+    "bubble": "Bubble",
+}
 
 
 @dataclass(frozen=True, slots=True)
