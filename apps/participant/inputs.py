@@ -63,6 +63,7 @@ def _operator(context: AdapterContext) -> SimulatedOperator:
             context.submit_command,
             traits_of(config.simulated_operator),  # a campaign's participant; the defaults otherwise
             config.control.mixing.axes_from,
+            config.control.bubble,
         )
         observe_state(operator.observe)
         return operator

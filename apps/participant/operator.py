@@ -14,6 +14,11 @@ link, target), with a visuomotor delay. What it does:
   its own axes of its body frame (its stance's: forward, left, up): the body turns for the body's
   axes, the hand pushes for the joystick's, and the body never steps (the mode is for people who
   cannot lean forward);
+- **bubble mode** (``control.bubble``, which it has been told): as in body mode inside the zone; for a
+  far target it turns or leans past the zone's border just as far as makes the tip travel at the
+  speed it wants (the rate times the lead it computes from its own posture, the link it sees and its
+  posture when the link was attached), never asking for more than :data:`BUBBLE_TIP_SPEED_M_S`, and
+  comes back to the border as the tip nears the target;
 - always sways a little while standing;
 - asks to arm the daemon shortly after the session starts (``arm_after_s``), through the same
   command queue as a button or the command line, and again every 0.5 s until armed once; after a
@@ -49,6 +54,7 @@ from adapters.loopback.config import SimulatedOperatorConfig
 from apps.participant.thorax import Floats3, Floats4, Stance, Sway, ThoraxKinematics
 from apps.participant.traits import DEFAULT_TRAITS, ParticipantTraits, trial_rank
 from common.vocabulary import AxisSource
+from daemon.config.models import BubbleConfig
 from protocol.session import SessionMessage
 from protocol.state import StateMessage
 
@@ -62,6 +68,7 @@ ARM_RETRY_S = 0.5  # how often the participant asks again while the daemon refus
 PRACTICE_REACH_M = 0.06  # familiarisation: practice points within this of where the arm started [m]
 PRACTICE_POINT_S = 2.0  # ... a new one this often [s]
 SESSION_STREAM = 9  # the session choices' own random stream: the reaching draws stay as outside sessions
+BUBBLE_TIP_SPEED_M_S = 0.15  # bubble mode: the fastest it asks the tip to travel (what the arm follows)
 _NO_RATE: Floats4 = (0.0, 0.0, 0.0, 0.0)
 _NO_DEFLECTION: Floats3 = (0.0, 0.0, 0.0)
 
@@ -111,6 +118,7 @@ class SimulatedOperator:
             None: the participant never arms.
         traits: the dual-mode preference and the learning across trials (defaults: neither).
         mixing_axes_from: ``control.mixing.axes_from``, the axes of mixed mode (the daemon's).
+        bubble: ``control.bubble``, the zone and rate of bubble mode (the daemon's; None: its defaults).
     """
 
     def __init__(
@@ -120,9 +128,14 @@ class SimulatedOperator:
         submit_command: Callable[..., object] | None = None,
         traits: ParticipantTraits = DEFAULT_TRAITS,
         mixing_axes_from: tuple[AxisSource, AxisSource, AxisSource] = ("joystick", "body", "body"),
+        bubble: BubbleConfig | None = None,
     ) -> None:
         self.config = config
         self.traits = traits
+        self._bubble = bubble or BubbleConfig()
+        self._bubble_zone_rad = math.radians(self._bubble.zone_deg)
+        self._bubble_centre: Floats4 | None = None  # its posture (sway included) when the link was attached
+        self._last_seen: tuple[str, str] | None = None  # (status, mode) of the last state
         self._from_body = tuple(source == "body" for source in mixing_axes_from)
         self._body_axes: tuple[Floats3, Floats3, Floats3] | None = None  # the stance's, once it stands
         # What the traits make of the trial under way (its rank in its mode); all 1.0 by default,
@@ -192,6 +205,11 @@ class SimulatedOperator:
             self._body_axes = tuple(_floats3(rotation[:, k]) for k in range(3))  # type: ignore[assignment]
             self._t_s = state.t
         self._seen.append(state)
+        seen = (state.status, state.mode)
+        if state.status == "armed" and seen != self._last_seen:  # the daemon attached the link now
+            posture, sway = self._posture, self._sway.values_at(state.t)
+            self._bubble_centre = tuple(p + s for p, s in zip(posture, sway, strict=True))  # type: ignore[assignment]
+        self._last_seen = seen
         self._maybe_arm(state)
 
     def _maybe_arm(self, state: StateMessage) -> None:
@@ -355,14 +373,16 @@ class SimulatedOperator:
         body_error = hand_error = error
         if mode == "mixed":
             body_error, hand_error = self._split_by_axes(error)
-        if mode in ("body", "dual", "mixed") and self._thorax is not None:
+        if mode in ("body", "dual", "mixed", "bubble") and self._thorax is not None:
             # Dual mode: the participants turned but did not step; the joystick did the depth.
-            step_weight = 0.3 if mode == "body" else 0.0
+            step_weight = 0.3 if mode in ("body", "bubble") else 0.0
             gain = self.config.body_gain_per_s * self._body_gain_scale
             gain *= 1.0 if self._settled_since_s is None else 0.5
             if mode == "dual" and self._body_share < 1.0:
                 body_error = self._dual_body_error(state.desired_position_in_world, error)
             tip_velocity = (body_error[0] * gain, body_error[1] * gain, body_error[2] * gain)
+            if mode == "bubble":
+                tip_velocity = self._bubble_tip_velocity(self._thorax, state.link_in_body, tip_velocity, t_s)
             rate = self._body_rate(self._thorax, state.link_in_body, tip_velocity, step_weight)
             posture_rate = self._posture_rate
             moving = max(abs(posture_rate[0]), abs(posture_rate[1]), abs(posture_rate[2])) > SETTLED_RATE
@@ -379,6 +399,33 @@ class SimulatedOperator:
                 _clip(a * push[0] + b * push[1] + c * push[2], 1.0) for a, b, c in self._world_to_device
             )
         return rate, deflection
+
+    def _bubble_tip_velocity(
+        self, thorax: ThoraxKinematics, link_in_body: Floats3, wanted: Floats3, t_s: float
+    ) -> Floats3:
+        """Bubble mode: the tip velocity [m/s] to ask of the posture, ``wanted`` (capped) less what the
+        excess posture already drives, ``k (x_B - x_c)``: so it leans out as far as makes the tip go
+        at the speed it wants, and back to the zone's border as the wanted speed falls."""
+        speed = math.sqrt(wanted[0] ** 2 + wanted[1] ** 2 + wanted[2] ** 2)
+        if speed > BUBBLE_TIP_SPEED_M_S:
+            wanted = tuple(v * BUBBLE_TIP_SPEED_M_S / speed for v in wanted)  # type: ignore[assignment]
+        centre = self._bubble_centre
+        if centre is None:
+            return wanted
+        sway = self._sway.values_at(t_s)
+        now = tuple(p + s for p, s in zip(self._posture, sway, strict=True))
+        position, quat = thorax.marker(*now)
+        position0, quat0 = thorax.marker(*centre)
+        held_quat = _quat_toward(quat0, quat, self._bubble_zone_rad)
+        offset = (position[0] - position0[0], position[1] - position0[1], position[2] - position0[2])
+        distance = math.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
+        inside = 1.0 if distance <= self._bubble.zone_m else self._bubble.zone_m / distance
+        held_position = tuple(p0 + o * inside for p0, o in zip(position0, offset, strict=True))
+        rigid_tip = _quat_rotate(quat, link_in_body)
+        held_tip = _quat_rotate(held_quat, link_in_body)
+        rate = self._bubble.rate_per_s
+        lead = tuple(rigid_tip[k] + position[k] - held_tip[k] - held_position[k] for k in range(3))
+        return wanted[0] - rate * lead[0], wanted[1] - rate * lead[1], wanted[2] - rate * lead[2]
 
     def _split_by_axes(self, error: Floats3) -> tuple[Floats3, Floats3]:
         """Mixed mode: the error [m] on the body's axes and the rest, on the joystick's (in W)."""
@@ -441,6 +488,36 @@ class SimulatedOperator:
             _clip(j02 * x + j12 * y + j22 * z, angular_limit),
             _clip(w * (j03 * x + j13 * y + j23 * z), step_limit),
         )
+
+
+def _quat_multiply(a: Floats4, b: Floats4) -> Floats4:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def _quat_rotate(q: Floats4, v: Floats3) -> Floats3:
+    """``q v q*`` for a unit quaternion (x, y, z, w)."""
+    x, y, z, _ = _quat_multiply(_quat_multiply(q, (v[0], v[1], v[2], 0.0)), (-q[0], -q[1], -q[2], q[3]))
+    return x, y, z
+
+
+def _quat_toward(start: Floats4, now: Floats4, zone_rad: float) -> Floats4:
+    """``now`` if it is within ``zone_rad`` of ``start``, else the rotation on the zone's border toward it
+    (the daemon's :func:`daemon.control.equations.bubble_rotation`, on quaternions)."""
+    x, y, z, w = _quat_multiply((-start[0], -start[1], -start[2], start[3]), now)
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    sin_half = math.sqrt(x * x + y * y + z * z)
+    if 2.0 * math.atan2(sin_half, w) <= zone_rad or sin_half < 1e-12:
+        return now
+    s, c = math.sin(0.5 * zone_rad) / sin_half, math.cos(0.5 * zone_rad)
+    return _quat_multiply(start, (x * s, y * s, z * s, c))
 
 
 def _floats3(values: np.ndarray) -> Floats3:
