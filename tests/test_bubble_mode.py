@@ -40,6 +40,7 @@ def _link(zone_rad: float = ZONE_RAD) -> VirtualLink:
     )
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(scenarios())
 def test_a_zone_larger_than_any_posture_is_body_mode_bit_for_bit(scenario: Scenario) -> None:

@@ -39,18 +39,21 @@ def _run(
     return np.array(desired)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(scenarios())
 def test_every_axis_on_the_body_is_body_mode(scenario: Scenario) -> None:
     assert_allclose(_run("mixed", scenario, (True, True, True)), _run("body", scenario), atol=ATOL_M)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(scenarios())
 def test_every_axis_on_the_joystick_is_joystick_mode(scenario: Scenario) -> None:
     assert_allclose(_run("mixed", scenario, (False, False, False)), _run("joystick", scenario), atol=ATOL_M)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(scenarios(still_body=True), axes)
 def test_with_a_still_body_it_is_dual_mode_on_the_joystick_axes(
@@ -63,6 +66,7 @@ def test_with_a_still_body_it_is_dual_mode_on_the_joystick_axes(
         assert_allclose((mixed - start) @ rotation_t0[:, k], expected, atol=ATOL_M)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(scenarios(), axes)
 def test_each_axis_moves_as_its_own_input(scenario: Scenario, from_body: tuple[bool, bool, bool]) -> None:
@@ -79,6 +83,7 @@ def test_each_axis_moves_as_its_own_input(scenario: Scenario, from_body: tuple[b
         assert_allclose(moved, expected, atol=ATOL_M)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(scenarios(), axes)
 def test_the_pure_function_is_the_links_step(scenario: Scenario, from_body: tuple[bool, bool, bool]) -> None:
