@@ -210,3 +210,12 @@ def test_a_questionnaire_without_its_columns_is_refused(tmp_path: Path) -> None:
     path.write_text("participant,mode,q1,q2,q3,q4,q5,q6,age\n")
     with pytest.raises(QuestionnaireError, match=r"q\.csv:1: unknown column 'age'"):
         read_questionnaires(path)
+
+
+def test_every_control_mode_has_its_colour_in_the_figures() -> None:
+    """A plain run's trial is named after its states' mode, any of the daemon's (the per-trial figure
+    colours it by mode: a mode without a colour would stop the analysis)."""
+    from apps.analysis.figures import MODE_COLOURS
+    from common.vocabulary import MODES
+
+    assert set(MODE_COLOURS) == set(MODES)

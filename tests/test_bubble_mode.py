@@ -44,11 +44,19 @@ def _link(zone_rad: float = ZONE_RAD) -> VirtualLink:
 @settings(max_examples=40, deadline=None)
 @given(scenarios())
 def test_a_zone_larger_than_any_posture_is_body_mode_bit_for_bit(scenario: Scenario) -> None:
+    """Clamps included: the safety layer holds the point above a floor 2 cm under its start."""
     larger = ModeParameters(bubble_zone_rad=np.pi, bubble_zone_m=1e6)
     bubble = VirtualLink("bubble", scenario.start_position_in_world, larger)
     body = VirtualLink("body", scenario.start_position_in_world)
+    floor_z = scenario.start_position_in_world[2] - 0.02
     for pose, velocity in zip(scenario.poses, scenario.velocities_in_world, strict=True):
         mine, theirs = bubble.step(pose, velocity, scenario.dt_s), body.step(pose, velocity, scenario.dt_s)
+        for link, point in (
+            (bubble, mine.desired_position_in_world),
+            (body, theirs.desired_position_in_world),
+        ):
+            if point[2] < floor_z:
+                link.limit_desired(np.array([point[0], point[1], floor_z]), pose)
         assert np.array_equal(mine.desired_position_in_world, theirs.desired_position_in_world)
         assert np.array_equal(mine.link_in_body, theirs.link_in_body)
         assert not mine.joystick_velocity_in_world.any(), "the joystick plays no part"

@@ -119,6 +119,50 @@ def test_a_clamp_on_a_joystick_axis_does_not_wind_up() -> None:
     assert back.desired_position_in_world[0] == pytest.approx(boundary_x + 0.2 * dt_s, abs=1e-12)
 
 
+def _yawed_body(yaw_rad: float, offset_in_world: np.ndarray | None = None) -> RigidPose:
+    """A body at (1, 0, 1) facing -x, turned ``yaw_rad`` about the vertical, moved by ``offset_in_world``."""
+    facing = axis_angle_to_matrix(np.array([0.0, 0.0, np.pi + yaw_rad]))
+    position = np.array([1.0, 0.0, 1.0]) + (np.zeros(3) if offset_in_world is None else offset_in_world)
+    return RigidPose(position, facing)
+
+
+def _clamp_y(link: VirtualLink, out_point: np.ndarray, body: RigidPose, wall_y: float) -> None:
+    if out_point[1] > wall_y:
+        clamped = out_point.copy()
+        clamped[1] = wall_y
+        link.limit_desired(clamped, body)
+
+
+def test_a_clamp_caused_by_the_body_is_never_taken_on_by_the_joystick() -> None:
+    """The body (turned 10 degrees, so its axes are not the wall's) moves sideways into a wall with the
+    hand at rest: the point stops at the wall, and once the body is back the point is back at t0."""
+    link = VirtualLink("mixed", np.array([0.5, 0.0, 1.0]))
+    start = link.step(_yawed_body(0.17), np.zeros(3), 0.01).desired_position_in_world
+    for k in range(1, 101):  # 10 cm to the +y side, into a wall 2 cm away
+        body = _yawed_body(0.17, np.array([0.0, 0.001 * k, 0.0]))
+        out = link.step(body, np.zeros(3), 0.01)
+        _clamp_y(link, out.desired_position_in_world, body, start[1] + 0.02)
+    back = link.step(_yawed_body(0.17), np.zeros(3), 0.01)
+    assert_allclose(back.desired_position_in_world, start, atol=1e-12)
+
+
+def test_a_joystick_push_into_an_oblique_wall_never_winds_up() -> None:
+    """Depth pushed for 2 s against a wall oblique to it (the body turned 30 degrees): the point slides
+    along the wall, and the first tick of a push back takes it off the wall."""
+    body = _yawed_body(-0.52)  # its forward: -x and +y, into the wall
+    link = VirtualLink("mixed", np.array([0.5, 0.0, 1.0]))
+    start = link.step(body, np.zeros(3), 0.01).desired_position_in_world
+    forward = -body.rotation[:, 0] * -0.1  # along the body's X (its depth) at 0.1 m/s
+    wall_y = start[1] + 0.02
+    for _ in range(200):
+        out = link.step(body, forward, 0.01)
+        _clamp_y(link, out.desired_position_in_world, body, wall_y)
+    on_wall = link.desired_position_in_world
+    assert on_wall[1] == pytest.approx(wall_y) and abs(on_wall[0] - start[0]) > 0.02, "it slid along"
+    back = link.step(body, -forward, 0.01)
+    assert back.desired_position_in_world[1] < wall_y - 1e-4, "no wound-up travel holds it on the wall"
+
+
 def test_the_axes_are_configured_by_name_and_refused_otherwise() -> None:
     config = parse_config(
         {"control": {"mode": "mixed", "mixing": {"axes_from": ["body", "joystick", "body"]}}}

@@ -137,6 +137,7 @@ def test_reattach_mode_switch_and_body_loss_never_jump(
     previous_pose: RigidPose | None = None
     anchor_due = True  # t0
     rigid_link, rotation_t0 = np.zeros(3), np.eye(3)  # mixed mode's link and body axes at its t0
+    position_t0 = np.zeros(3)  # and the body's position then (the bubble's centre)
     for pose, velocity, event in zip(scenario.poses, scenario.velocities_in_world, events, strict=True):
         if event == "reattach":
             link.reattach()
@@ -164,18 +165,19 @@ def test_reattach_mode_switch_and_body_loss_never_jump(
             assert_allclose(delta, applied * dt_s, atol=ATOL_M)
             anchor_due = False
             rigid_link = shape_link(pose.rotation, pose.position, previous_desired)
-            rotation_t0 = pose.rotation
+            rotation_t0, position_t0 = pose.rotation, pose.position
         else:
             # Continuity: |(R_k - R_k-1) l| <= angle |l|, plus the body's translation and the joystick
             # (mixed mode: a projection of the rigid link's tip motion and of the joystick's).
             assert previous_pose is not None and previous_link is not None
             turn = float(np.linalg.norm(matrix_to_axis_angle(pose.rotation @ previous_pose.rotation.T)))
             moved_link = rigid_link if link.mode == "mixed" else previous_link
-            # Bubble mode: the held rotation turns no more than the body, and the rate adds at most
-            # k |R - R_c| |l| dt <= 2 k |l| dt.
-            drift = 2.0 * ModeParameters().bubble_rate_per_s * dt_s if link.mode == "bubble" else 0.0
+            # Bubble mode: the held pose moves no more than the body, and the rate adds at most
+            # k (|R - R_c| |l| + |p - p_c|) dt <= k (2 |l| + |p - p0|) dt.
+            rate_dt = ModeParameters().bubble_rate_per_s * dt_s if link.mode == "bubble" else 0.0
             bound = (
-                (turn + drift) * float(np.linalg.norm(moved_link))
+                (turn + 2.0 * rate_dt) * float(np.linalg.norm(moved_link))
+                + rate_dt * float(np.linalg.norm(pose.position - position_t0))
                 + float(np.linalg.norm(pose.position - previous_pose.position))
                 + float(np.linalg.norm(applied)) * dt_s
             )

@@ -24,7 +24,14 @@ from apps.analysis.questionnaire import Answers
 from apps.analysis.statistics import MODES, TBD_NAMES, TestResult
 from apps.analysis.tables import AXES, CURVE_GRID, TargetRow
 
-MODE_COLOURS = {"joystick": "#d62728", "body": "#1f77b4", "dual": "#2ca02c"}
+# The paper's modes, and the two beyond it (a plain run's trial in them shows in the per-trial figure).
+MODE_COLOURS = {
+    "joystick": "#d62728",
+    "body": "#1f77b4",
+    "dual": "#2ca02c",
+    "mixed": "#9467bd",
+    "bubble": "#ff7f0e",
+}
 MODE_TITLES = {"joystick": "Joystick", "body": "Body", "dual": "Dual"}
 DPI = 110
 

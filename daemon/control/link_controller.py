@@ -18,6 +18,8 @@ it decides when that is and limits whatever it asks for (``daemon.limit``).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from common.reasons import LimitReason, clamped_target
@@ -122,8 +124,9 @@ class LinkController:
         if clamp_reasons:
             reasons.extend(clamped_target(reason) for reason in clamp_reasons)
             link.limit_desired(desired, frame.body_pose_in_world)
-            link_output = LinkOutput(
-                desired, link_output.link_in_body, link_output.joystick_velocity_in_world, link_output.holding
+            # The link as the clamp left it (reshaped in dual mode), the rest of the step's output kept.
+            link_output = replace(
+                link_output, desired_position_in_world=desired, link_in_body=link.link_in_body
             )
         self.failure = None
         if self._qp is not None:

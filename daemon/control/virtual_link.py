@@ -118,6 +118,7 @@ class VirtualLink:
         self.bubble: BubbleState | None = None  # bubble mode: the last step's
         self._start_link_in_body = np.zeros(3)
         self._joystick_travel_in_world = np.zeros(3)
+        self._joystick_increment_in_world = np.zeros(3)
 
     @property
     def mode(self) -> ControlMode:
@@ -135,18 +136,21 @@ class VirtualLink:
         """The safety layer clamped the desired point (workspace, keep-out): make it the link's own,
         so that the joystick's integration does not wind up beyond the boundary.
 
-        In body mode the point is a pure function of the body pose and is not written back: when the
-        body turns back, the point comes back inside by itself.
+        In body mode (and in bubble mode inside the zone) the point is a pure function of the body pose
+        and is not written back: when the body turns back, the point comes back inside by itself. In
+        mixed mode only this tick's push of the joystick into the boundary is taken back, on the
+        joystick's axes: the body's share of the clamp is never absorbed into the joystick's travel.
         """
-        if self._mode == "body":
+        if self._mode == "body" or (self._mode == "bubble" and not (self.bubble and self.bubble.past_zone)):
             return
         if self._mode == "mixed":
-            if self._anchored:  # only the joystick's axes take the clamp on
-                correction = desired_position_in_world - self._desired_position_in_world
-                self._joystick_travel_in_world = self._joystick_travel_in_world + mixed_joystick_correction(
-                    self._start_rotation_in_world, correction, self._from_body
-                )
+            if self._anchored:
+                self._take_back_joystick_push(desired_position_in_world - self._desired_position_in_world)
             self._desired_position_in_world = np.array(desired_position_in_world, dtype=np.float64)
+            if body_pose_in_world is not None:
+                self._link_in_body = shape_link(
+                    body_pose_in_world.rotation, body_pose_in_world.position, self._desired_position_in_world
+                )
             return
         self._desired_position_in_world = np.array(desired_position_in_world, dtype=np.float64)
         if self._mode in ("dual", "bubble") and body_pose_in_world is not None and self._anchored:
@@ -157,6 +161,20 @@ class VirtualLink:
             else:
                 rotation, position = body_pose_in_world.rotation, body_pose_in_world.position
             self._link_in_body = shape_link(rotation, position, self._desired_position_in_world)
+
+    def _take_back_joystick_push(self, correction_in_world: Vec3) -> None:
+        """Mixed mode: undo the part of this tick's joystick increment that pushed against the clamp's
+        correction [m, in W] (no more than the correction), with the least change of the travel on the
+        joystick's axes."""
+        size = float(np.linalg.norm(correction_in_world))
+        if size == 0.0:
+            return
+        normal = correction_in_world / size
+        pushed = max(float(normal @ self._joystick_increment_in_world), -size)
+        along_axes = mixed_joystick_correction(self._start_rotation_in_world, normal, self._from_body)
+        reach = float(along_axes @ along_axes)  # |P_J n|^2: how much the joystick's axes can do along n
+        if pushed < 0.0 and reach > 1e-12:
+            self._joystick_travel_in_world = self._joystick_travel_in_world - along_axes * (pushed / reach)
 
     def reattach(self) -> None:
         """Reshape the link at the next step (new t0), keeping the desired point where it is."""
@@ -247,9 +265,16 @@ class VirtualLink:
             self._start_rotation_in_world = np.array(rotation, dtype=np.float64)
             self._start_link_in_body = shape_link(rotation, position, self._desired_position_in_world)
             self._joystick_travel_in_world = np.zeros(3)
+            self._joystick_increment_in_world = np.zeros(3)
             self._anchored = True
         self._joystick_travel_in_world = joystick_step(
             self._joystick_travel_in_world, joystick_velocity_in_world, dt_s
+        )
+        # What of this step's travel moves the point (on the joystick's axes), for the clamp's rule.
+        self._joystick_increment_in_world = mixed_joystick_correction(
+            self._start_rotation_in_world,
+            np.asarray(joystick_velocity_in_world, dtype=np.float64) * dt_s,
+            self._from_body,
         )
         body_tip = body_tip_position(rotation, position, self._start_link_in_body)
         self._desired_position_in_world = mixed_point(

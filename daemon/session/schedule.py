@@ -11,13 +11,7 @@ from dataclasses import dataclass
 
 from daemon.config.session import SessionMode
 
-MODE_TITLES: dict[str, str] = {
-    "joystick": "Joystick",
-    "body": "Body",
-    "dual": "Dual",
-    "mixed": "Mixed",
-    "bubble": "Bubble",
-}
+MODE_TITLES: dict[str, str] = {"joystick": "Joystick", "body": "Body", "dual": "Dual"}
 
 
 @dataclass(frozen=True, slots=True)
