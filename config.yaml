@@ -69,6 +69,7 @@ simulated_operator:
   body_angular_speed_limit_rad_s: 0.8
   body_step_speed_limit_m_s: 0.25
   body_step_range_m: 0.25
+  posture_limits_rad: [0.8, 0.5, 0.4]   # how far the trunk twists, leans forward/back, sideways [rad]
   joystick_full_deflection_error_m: 0.05
   sway_rad: 0.003
   sway_m: 0.002

@@ -206,3 +206,33 @@ def test_the_simulated_participant_reaches_every_target_using_the_rate() -> None
     assert 0.1 * len(armed) < len(past) < 0.9 * len(armed), "out past the zone to travel, back to stop"
     assert all(state.joystick_velocity_in_world == (0.0, 0.0, 0.0) for state in armed)
     assert all(state.bubble is None for state in states if state.status == "disarmed" and state.seq < 10)
+
+
+def _targets_reached(document: dict[str, object], duration_s: float) -> int:
+    import asyncio
+
+    from daemon.clock import SimulatedClock
+    from daemon.config.models import Config
+    from daemon.runtime import Daemon
+
+    with Daemon(Config.model_validate(document), SimulatedClock()) as daemon:
+        asyncio.run(daemon.run(duration_s=duration_s, until_trial_done=True))
+        trial = daemon.pipeline.task.trial
+        assert trial is not None
+        return sum(result.reached for result in trial.results)
+
+
+@pytest.mark.slow  # two simulated trials of 2 targets
+def test_a_participant_who_can_barely_move_reaches_with_a_bubble_fitted_to_its_range() -> None:
+    """A mobility profile of 3.4 degrees of trunk motion each way and 2 cm of lean: in body mode the
+    first sphere point (15 cm away) is out of reach; in bubble mode with a zone inside that range
+    (2 degrees, 1 cm) the rate takes the tip there and back."""
+    profile = {"posture_limits_rad": [0.06, 0.06, 0.06], "body_step_range_m": 0.02}
+    common = {"zenoh": {"enabled": False}, "task": {"sphere_targets": 1}, "simulated_operator": profile}
+    # 12 s, twice what the bubble takes per target: with 3.4 degrees and a 1 m link body mode moves the
+    # tip some 6 cm at most.
+    body = _targets_reached({**common, "control": {"mode": "body"}}, duration_s=12.0)
+    fitted = {"mode": "bubble", "bubble": {"zone_deg": 2.0, "zone_m": 0.01}}
+    bubble = _targets_reached({**common, "control": fitted}, duration_s=40.0)
+    assert body == 0, "the first target stays out of reach"
+    assert bubble == 2

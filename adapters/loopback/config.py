@@ -6,7 +6,7 @@ no daemon module; the daemon's ``Config`` assembles them like every other adapte
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -33,6 +33,9 @@ class SimulatedJoystickConfig(StrictModel):
     kind: Literal["simulated"] = "simulated"
 
 
+PostureLimit = Annotated[float, Field(gt=0.0, le=1.6)]  # one bound of the trunk's posture [rad]
+
+
 class SimulatedOperatorConfig(StrictModel):
     """The simulated participant of the loopback backend (see apps/participant/operator.py)."""
 
@@ -48,6 +51,11 @@ class SimulatedOperatorConfig(StrictModel):
     body_angular_speed_limit_rad_s: float = Field(0.8, gt=0.0, le=3.0)
     body_step_speed_limit_m_s: float = Field(0.25, gt=0.0, le=1.0)
     body_step_range_m: float = Field(0.25, gt=0.0, le=0.6, description="how far the thorax may lean/step [m]")
+    # With body_step_range_m, the participant's mobility profile (a wheelchair user turns and leans little).
+    posture_limits_rad: tuple[PostureLimit, PostureLimit, PostureLimit] = Field(
+        (0.8, 0.5, 0.4),
+        description="how far the trunk may twist (yaw), lean forward or back (pitch), sideways (roll) [rad]",
+    )
     joystick_full_deflection_error_m: float = Field(
         0.05, gt=0.0, le=0.5, description="error at which the hand pushes the joystick fully [m]"
     )

@@ -62,7 +62,6 @@ STEP_S = 0.005
 SMOOTHING_S = 0.12  # time constant of the trunk's and hand's motor response [s]
 SMOOTHING_ALPHA = 1.0 - math.exp(-STEP_S / SMOOTHING_S)  # the first-order response over one step
 SETTLED_RATE = 0.05  # posture rate under which the body is "settled" [rad/s]
-POSTURE_LIMITS = (0.8, 0.5, 0.4)  # yaw, pitch, roll bounds [rad]
 DLS_DAMPING = 1e-4  # added to the body's least-squares Gram matrix: bounded rates near singular postures
 ARM_RETRY_S = 0.5  # how often the participant asks again while the daemon refuses to arm [s]
 PRACTICE_REACH_M = 0.06  # familiarisation: practice points within this of where the arm started [m]
@@ -358,7 +357,7 @@ class SimulatedOperator:
             z + alpha * (wanted_deflection[2] - z),
         )
         yaw, pitch, roll, step = self._posture
-        yaw_limit, pitch_limit, roll_limit = POSTURE_LIMITS
+        yaw_limit, pitch_limit, roll_limit = self.config.posture_limits_rad
         self._posture = (
             _clip(yaw + yaw_rate * STEP_S, yaw_limit),
             _clip(pitch + pitch_rate * STEP_S, pitch_limit),
