@@ -157,6 +157,7 @@ class SimulatedOperator:
         self._thorax: ThoraxKinematics | None = None
         self._posture: Floats4 = (0.0, 0.0, 0.0, 0.0)  # yaw, pitch, roll [rad], step [m]
         self._posture_rate: Floats4 = (0.0, 0.0, 0.0, 0.0)  # [rad/s, m/s]
+        self._pinned = (False, False, False)  # yaw, pitch, roll held at the edge of the range last step
         self._deflection: Floats3 = (0.0, 0.0, 0.0)
         self._t_s: float | None = None
         self._seen: deque[StateMessage] = deque(maxlen=2048)
@@ -358,6 +359,11 @@ class SimulatedOperator:
         )
         yaw, pitch, roll, step = self._posture
         yaw_limit, pitch_limit, roll_limit = self.config.posture_limits_rad
+        self._pinned = (
+            abs(yaw + yaw_rate * STEP_S) > yaw_limit,
+            abs(pitch + pitch_rate * STEP_S) > pitch_limit,
+            abs(roll + roll_rate * STEP_S) > roll_limit,
+        )
         self._posture = (
             _clip(yaw + yaw_rate * STEP_S, yaw_limit),
             _clip(pitch + pitch_rate * STEP_S, pitch_limit),
@@ -384,7 +390,10 @@ class SimulatedOperator:
                 tip_velocity = self._bubble_tip_velocity(self._thorax, state.link_in_body, tip_velocity, t_s)
             rate = self._body_rate(self._thorax, state.link_in_body, tip_velocity, step_weight)
             posture_rate = self._posture_rate
-            moving = max(abs(posture_rate[0]), abs(posture_rate[1]), abs(posture_rate[2])) > SETTLED_RATE
+            # A trunk pinned at the edge of its range is not moving, whatever it tries (then, in dual
+            # mode, the hand takes over, as a person with a small range of motion would).
+            pinned = self._pinned
+            moving = any(abs(posture_rate[k]) > SETTLED_RATE and not pinned[k] for k in range(3))
             if not moving and self._settled_since_s is None and t_s - self._react_at_s > 0.3:
                 self._settled_since_s = t_s
         if mode in ("joystick", "mixed") or (mode == "dual" and self._settled_since_s is not None):
