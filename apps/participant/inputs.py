@@ -62,7 +62,7 @@ def _operator(context: AdapterContext) -> SimulatedOperator:
             config.inputs.joystick_mapping,
             context.submit_command,
             traits_of(config.simulated_operator),  # a campaign's participant; the defaults otherwise
-            config.control.mixing.axes_from,
+            config.control.mixing,
             config.control.bubble,
         )
         observe_state(operator.observe)

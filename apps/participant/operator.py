@@ -53,8 +53,7 @@ from adapters.joystick_mapping import JoystickMappingConfig, axes_matrix
 from adapters.loopback.config import SimulatedOperatorConfig
 from apps.participant.thorax import Floats3, Floats4, Stance, Sway, ThoraxKinematics
 from apps.participant.traits import DEFAULT_TRAITS, ParticipantTraits, trial_rank
-from common.vocabulary import AxisSource
-from daemon.config.models import BubbleConfig
+from daemon.config.models import BubbleConfig, MixingConfig
 from protocol.session import SessionMessage
 from protocol.state import StateMessage
 
@@ -116,7 +115,7 @@ class SimulatedOperator:
         submit_command: the daemon's command queue entry (``submit(name, argument, origin)``);
             None: the participant never arms.
         traits: the dual-mode preference and the learning across trials (defaults: neither).
-        mixing_axes_from: ``control.mixing.axes_from``, the axes of mixed mode (the daemon's).
+        mixing: ``control.mixing``, the axes of mixed mode (the daemon's; None: its defaults).
         bubble: ``control.bubble``, the zone and rate of bubble mode (the daemon's; None: its defaults).
     """
 
@@ -126,16 +125,16 @@ class SimulatedOperator:
         joystick_mapping: JoystickMappingConfig,
         submit_command: Callable[..., object] | None = None,
         traits: ParticipantTraits = DEFAULT_TRAITS,
-        mixing_axes_from: tuple[AxisSource, AxisSource, AxisSource] = ("joystick", "body", "body"),
+        mixing: MixingConfig | None = None,
         bubble: BubbleConfig | None = None,
     ) -> None:
         self.config = config
         self.traits = traits
         self._bubble = bubble or BubbleConfig()
-        self._bubble_zone_rad = math.radians(self._bubble.zone_deg)
-        self._bubble_centre: Floats4 | None = None  # its posture (sway included) when the link was attached
+        # Its marker's pose (sway included) when the daemon attached the link: the bubble's centre.
+        self._bubble_centre: tuple[Floats3, Floats4] | None = None
         self._last_seen: tuple[str, str] | None = None  # (status, mode) of the last state
-        self._from_body = tuple(source == "body" for source in mixing_axes_from)
+        self._from_body = (mixing or MixingConfig()).from_body
         self._body_axes: tuple[Floats3, Floats3, Floats3] | None = None  # the stance's, once it stands
         # What the traits make of the trial under way (its rank in its mode); all 1.0 by default,
         # and a product by 1.0 is exact: the default participant is the same bit for bit.
@@ -206,9 +205,13 @@ class SimulatedOperator:
             self._t_s = state.t
         self._seen.append(state)
         seen = (state.status, state.mode)
-        if state.status == "armed" and seen != self._last_seen:  # the daemon attached the link now
-            posture, sway = self._posture, self._sway.values_at(state.t)
-            self._bubble_centre = tuple(p + s for p, s in zip(posture, sway, strict=True))  # type: ignore[assignment]
+        if state.status == "armed" and seen != self._last_seen and self._thorax is not None:
+            # The daemon attached the link now.
+            yaw, pitch, roll, step = self._posture
+            sway_yaw, sway_pitch, sway_roll, sway_step = self._sway.values_at(state.t)
+            self._bubble_centre = self._thorax.marker(
+                yaw + sway_yaw, pitch + sway_pitch, roll + sway_roll, step + sway_step
+            )
         self._last_seen = seen
         self._maybe_arm(state)
 
@@ -420,11 +423,11 @@ class SimulatedOperator:
         centre = self._bubble_centre
         if centre is None:
             return wanted
-        sway = self._sway.values_at(t_s)
-        now = tuple(p + s for p, s in zip(self._posture, sway, strict=True))
-        position, quat = thorax.marker(*now)
-        position0, quat0 = thorax.marker(*centre)
-        held_quat = _quat_toward(quat0, quat, self._bubble_zone_rad)
+        yaw, pitch, roll, step = self._posture
+        sway_yaw, sway_pitch, sway_roll, sway_step = self._sway.values_at(t_s)
+        position, quat = thorax.marker(yaw + sway_yaw, pitch + sway_pitch, roll + sway_roll, step + sway_step)
+        position0, quat0 = centre
+        held_quat = _quat_toward(quat0, quat, self._bubble.zone_rad)
         offset = (position[0] - position0[0], position[1] - position0[1], position[2] - position0[2])
         distance = math.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
         inside = 1.0 if distance <= self._bubble.zone_m else self._bubble.zone_m / distance

@@ -7,6 +7,7 @@ never silently falls back to a default.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
@@ -126,12 +127,18 @@ class QpConfig(StrictModel):
 
 class MixingConfig(StrictModel):
     """``mixed`` mode: which input moves the desired point along each axis of the body frame at t0
-    (X forward, Y to the left, Z up: the body-frame convention of the README's "Frames")."""
+    (X forward, Y to the left, Z up: the body-frame convention the README states in "What is computed")."""
 
     axes_from: tuple[AxisSource, AxisSource, AxisSource] = Field(
         ("joystick", "body", "body"),
         description="body | joystick for the body frame's X (depth), Y (lateral) and Z (vertical) at t0",
     )
+
+    @property
+    def from_body(self) -> tuple[bool, bool, bool]:
+        """Per axis (X, Y, Z), True where the body moves the point: the daemon's and the participant's."""
+        x, y, z = (source == "body" for source in self.axes_from)
+        return x, y, z
 
 
 class BubbleConfig(StrictModel):
@@ -149,6 +156,11 @@ class BubbleConfig(StrictModel):
     rate_per_s: float = Field(
         2.0, gt=0.0, le=10.0, description="past the zone: the tip's velocity per metre of its lead [1/s]"
     )
+
+    @property
+    def zone_rad(self) -> float:
+        """``zone_deg`` [rad]."""
+        return math.radians(self.zone_deg)
 
 
 class ControlConfig(StrictModel):

@@ -86,13 +86,13 @@ def mixed_point(
     return np.asarray(start_point_in_world + rotation_start_body_in_world @ mixed, dtype=np.float64)
 
 
-def mixed_joystick_correction(
-    rotation_start_body_in_world: Mat3, correction_in_world: Vec3, from_body: tuple[bool, bool, bool]
+def on_joystick_axes(
+    rotation_start_body_in_world: Mat3, vector_in_world: Vec3, from_body: tuple[bool, bool, bool]
 ) -> Vec3:
-    """The part of a correction of the desired point [m, in W] that lies on the joystick's axes (the
-    body frame at t0), in W: what the joystick's travel takes on when the safety layer clamps the
-    point, so that it does not wind up beyond the boundary (the body's axes come back by themselves)."""
-    in_start = rotation_start_body_in_world.T @ correction_in_world
+    """Per-axis mixing: the part of a vector in W (a velocity, a displacement, a direction) that lies on
+    the joystick's axes of the body frame at t0, in W: ``R0 (I - M) R0^T v``, the projector of
+    :func:`mixed_point`'s joystick term."""
+    in_start = rotation_start_body_in_world.T @ vector_in_world
     return np.asarray(rotation_start_body_in_world @ np.where(from_body, 0.0, in_start), dtype=np.float64)
 
 

@@ -61,12 +61,9 @@ class LinkController:
         self._allowed_space = allowed_space
         self._servo_limits = servo_limits
         self.mode: ControlMode = control.mode
-        from_body: tuple[bool, bool, bool] = tuple(  # type: ignore[assignment]
-            source == "body" for source in control.mixing.axes_from
-        )
         bubble = control.bubble
         self._mode_parameters = ModeParameters(
-            from_body, float(np.deg2rad(bubble.zone_deg)), bubble.rate_per_s, bubble.zone_m
+            control.mixing.from_body, bubble.zone_rad, bubble.rate_per_s, bubble.zone_m
         )
         self._link: VirtualLink | None = None
         self._desired_rotation_in_world: Mat3 | None = None

@@ -22,8 +22,8 @@ from daemon.control.equations import (
     bubble_rotation,
     dual_link_step,
     joystick_step,
-    mixed_joystick_correction,
     mixed_point,
+    on_joystick_axes,
     shape_link,
 )
 
@@ -88,7 +88,7 @@ class BubbleState:
 
 
 class VirtualLink:
-    """Desired effector point from the body pose and the joystick (paper Eqs. 2-6, and per-axis mixing).
+    """Desired effector point from the body pose and the joystick (paper Eqs. 2-6, per-axis mixing, bubble).
 
     Args:
         mode: the initial mode.
@@ -103,22 +103,22 @@ class VirtualLink:
         parameters: ModeParameters | None = None,
     ) -> None:
         self._mode: ControlMode = mode
-        self._parameters = parameters = parameters or ModeParameters()
-        self._from_body = parameters.from_body
+        self._parameters = parameters or ModeParameters()
         self._desired_position_in_world = np.array(start_position_in_world, dtype=np.float64)
         self._link_in_body = np.zeros(3)
         self._anchored = False
-        # ``mixed`` mode's t0: the point, the body's axes, the rigid link, and the joystick's travel since
-        # (the body's axes at t0 are the bubble's centre too).
-        self._start_point_in_world = self._desired_position_in_world.copy()
+        # The body's pose at t0: mixed mode's axes, the bubble's centre.
         self._start_rotation_in_world = np.eye(3)
-        self._start_body_position_in_world = np.zeros(3)  # the bubble's centre, with the rotation
-        self._held_rotation_in_world = np.eye(3)  # bubble mode: the body's pose held to the zone
-        self._held_position_in_world = np.zeros(3)
-        self.bubble: BubbleState | None = None  # bubble mode: the last step's
+        self._start_body_position_in_world = np.zeros(3)
+        # Mixed mode's t0: the point and the rigid link; the joystick's travel since, and this step's part.
+        self._start_point_in_world = self._desired_position_in_world.copy()
         self._start_link_in_body = np.zeros(3)
         self._joystick_travel_in_world = np.zeros(3)
         self._joystick_increment_in_world = np.zeros(3)
+        # Bubble mode: the body's pose held to the zone, and where the body was in it at the last step.
+        self._held_rotation_in_world = np.eye(3)
+        self._held_position_in_world = np.zeros(3)
+        self.bubble: BubbleState | None = None
 
     @property
     def mode(self) -> ControlMode:
@@ -171,7 +171,7 @@ class VirtualLink:
             return
         normal = correction_in_world / size
         pushed = max(float(normal @ self._joystick_increment_in_world), -size)
-        along_axes = mixed_joystick_correction(self._start_rotation_in_world, normal, self._from_body)
+        along_axes = on_joystick_axes(self._start_rotation_in_world, normal, self._parameters.from_body)
         reach = float(along_axes @ along_axes)  # |P_J n|^2: how much the joystick's axes can do along n
         if pushed < 0.0 and reach > 1e-12:
             self._joystick_travel_in_world = self._joystick_travel_in_world - along_axes * (pushed / reach)
@@ -267,27 +267,25 @@ class VirtualLink:
             self._joystick_travel_in_world = np.zeros(3)
             self._joystick_increment_in_world = np.zeros(3)
             self._anchored = True
+        from_body = self._parameters.from_body
         self._joystick_travel_in_world = joystick_step(
             self._joystick_travel_in_world, joystick_velocity_in_world, dt_s
         )
-        # What of this step's travel moves the point (on the joystick's axes), for the clamp's rule.
-        self._joystick_increment_in_world = mixed_joystick_correction(
-            self._start_rotation_in_world,
-            np.asarray(joystick_velocity_in_world, dtype=np.float64) * dt_s,
-            self._from_body,
-        )
+        velocity = np.asarray(joystick_velocity_in_world, dtype=np.float64)
+        applied = on_joystick_axes(self._start_rotation_in_world, velocity, from_body)
+        self._joystick_increment_in_world = (
+            applied * dt_s
+        )  # what of this step moves the point: the clamp's rule
         body_tip = body_tip_position(rotation, position, self._start_link_in_body)
         self._desired_position_in_world = mixed_point(
             self._start_point_in_world,
             self._start_rotation_in_world,
             body_tip,
             self._joystick_travel_in_world,
-            self._from_body,
+            from_body,
         )
         # What the display draws: the body to the desired point, in the body frame (x_H->E*).
         self._link_in_body = shape_link(rotation, position, self._desired_position_in_world)
-        velocity = np.asarray(joystick_velocity_in_world, dtype=np.float64)
-        applied = mixed_joystick_correction(self._start_rotation_in_world, velocity, self._from_body)
         return self._output(applied, holding=False)
 
     def _output(self, applied_velocity: Vec3, holding: bool) -> LinkOutput:
