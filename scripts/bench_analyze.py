@@ -18,7 +18,6 @@ run, medians of the repeats):
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -27,6 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench_output import print_figures
 from mcap.reader import make_reader
 
 from apps.analysis.analyze import analyze
@@ -105,11 +105,7 @@ def main() -> int:
             print(f"bench_analyze: no session folders in {root}", file=sys.stderr)
             return 2
         result = bench(sessions, args.repeats, args.jobs)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key:<32} {value}")
+    print_figures(result, args.json)
     return 0
 
 

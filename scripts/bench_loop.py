@@ -54,6 +54,7 @@ from bench_loop_parts import (
     wrap_fakes,
     zenoh_one_way,
 )
+from bench_output import print_figures
 
 from common.linalg import solve_vector
 from daemon.clock import MonotonicClock
@@ -331,11 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     results["wake_vs_asyncio_sleep_p99_ratio"] = round(
         anchor / max(float(results["wake_empty_lateness_us_p99_1000hz"]), 1.0), 1
     )
-    if args.json:
-        print(json.dumps(results))
-    else:
-        for key, value in results.items():
-            print(f"{key:45s} {value}")
+    print_figures(results, args.json)
     return 0
 
 

@@ -19,7 +19,6 @@ In one run (these machines are shared and noisy: compare figures of the same run
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -27,6 +26,7 @@ import time
 from typing import Any
 
 import numpy as np
+from bench_output import print_figures
 
 from daemon.clock import SimulatedClock
 from daemon.config import Config, parse_config
@@ -126,11 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         results: dict[str, Any] = {"robot": "gen3", "mode": "dual", "rate_hz": RATE_HZ}
         results.update(bench_recording(args.seconds, path))
         results.update(bench_replay(path))
-    if args.json:
-        print(json.dumps(results))
-    else:
-        for key, value in results.items():
-            print(f"{key:34s} {value}")
+    print_figures(results, args.json)
     return 0
 
 

@@ -17,10 +17,10 @@ states, interleaved, so that the machine's noise falls on both alike.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
+from bench_output import print_figures
 
 from common.rotations import RigidPose
 from daemon.config.models import Config
@@ -151,11 +151,7 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     args = parser.parse_args()
     figures = run(args.ticks)
-    if args.json:
-        print(json.dumps(figures))
-    else:
-        for key, value in figures.items():
-            print(f"{key:>20}: {value}")
+    print_figures(figures, args.json)
 
 
 if __name__ == "__main__":

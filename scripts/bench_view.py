@@ -27,7 +27,6 @@ of each case's p99 to ``none``'s, and of the viewer's to ``subscriber``'s; and t
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 from bench_loop import _scheduling
 from bench_loop_parts import Subscriber, bench_config, percentiles_us, real_time_run, run_async
+from bench_output import print_figures
 
 from daemon.clock import MonotonicClock
 from daemon.runtime import Daemon
@@ -206,11 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         "sched": "other" if args.fifo is None else f"fifo {args.fifo}",
     }
     results.update(bench(args.seconds, args.rounds, args.spin_s, browser, args.fifo))
-    if args.json:
-        print(json.dumps(results))
-    else:
-        for key, value in results.items():
-            print(f"{key:<36} {value}")
+    print_figures(results, args.json)
     return 0
 
 
