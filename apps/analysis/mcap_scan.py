@@ -92,6 +92,24 @@ def _records(buffer: bytes, start: int, end: int) -> Iterator[tuple[int, int, in
         position = content + length
 
 
+class _Channels:
+    """The channels seen so far: their topics, where they are among the asked-for ones."""
+
+    def __init__(self, topics: frozenset[str]) -> None:
+        self._topics = topics
+        self.asked: dict[int, str] = {}  # channel id -> topic, for the asked-for topics
+        self.seen: set[int] = set()  # every channel id whose Channel record was read (or given up on)
+
+    def read(self, buffer: bytes, content: int) -> None:
+        """Take the Channel record whose content starts at ``content``."""
+        (channel_id,) = _U16.unpack_from(buffer, content)
+        (topic_length,) = _U32.unpack_from(buffer, content + 4)
+        topic = buffer[content + 8 : content + 8 + topic_length].decode()
+        self.seen.add(channel_id)
+        if topic in self._topics:
+            self.asked[channel_id] = topic
+
+
 def scan_chunks(path: str | os.PathLike[str], topics: frozenset[str]) -> Iterator[Chunk]:
     """The chunks of ``path`` in file order, each with the messages of ``topics`` it holds.
 
@@ -102,8 +120,7 @@ def scan_chunks(path: str | os.PathLike[str], topics: frozenset[str]) -> Iterato
     data = Path(path).read_bytes()
     if not data.startswith(MAGIC):
         raise McapScanError(f"{path}: not an MCAP file (no MCAP magic)")
-    channels: dict[int, str] = {}  # the asked-for topics' channels
-    seen: set[int] = set()  # every channel id whose Channel record was read
+    channels = _Channels(topics)
     decompressor = zstandard.ZstdDecompressor()
     pending: tuple[bytes, int] | None = None  # the last chunk read, waiting for its indexes
     indexes: dict[int, NDArray[np.void]] = {}
@@ -117,21 +134,21 @@ def scan_chunks(path: str | os.PathLike[str], topics: frozenset[str]) -> Iterato
             indexes[channel_id] = np.frombuffer(data, _ENTRY, length // _ENTRY.itemsize, start + 6)
             continue
         if pending is not None:
-            yield _indexed(path, *pending, indexes, channels, seen, topics)
+            yield _indexed(path, *pending, indexes, channels)
             pending, indexes = None, {}
         if opcode in (OP_CHANNEL, OP_MESSAGE):
             loose.append((opcode, start, end))
             continue
         if loose:
-            yield _arrays(data, iter(loose), channels, seen, topics)
+            yield _arrays(data, iter(loose), channels)
             loose = []
         if opcode == OP_CHUNK:
             pending = (_decompressed(path, data, start, decompressor), start)
     if pending is not None:
         # The last chunk of a file cut by a killed run may have lost some of its indexes: walk it.
-        yield _walked(pending[0], channels, seen, topics)
+        yield _walked(pending[0], channels)
     if loose:
-        yield _arrays(data, iter(loose), channels, seen, topics)
+        yield _arrays(data, iter(loose), channels)
 
 
 def _decompressed(
@@ -163,20 +180,20 @@ def _indexed(
     chunk: bytes,
     start: int,
     indexes: dict[int, NDArray[np.void]],
-    channels: dict[int, str],
-    seen: set[int],
-    topics: frozenset[str],
+    channels: _Channels,
 ) -> Chunk:
     if not indexes:
-        return _walked(chunk, channels, seen, topics)  # a writer that writes no index
-    if not seen.issuperset(indexes):
-        _learn_channels(chunk, 0, len(chunk), channels, seen, topics)  # a channel's first chunk
+        return _walked(chunk, channels)  # a writer that writes no index
+    if not channels.seen.issuperset(indexes):
+        for opcode, content, _ in _records(chunk, 0, len(chunk)):  # a channel's first chunk
+            if opcode == OP_CHANNEL:
+                channels.read(chunk, content)
         # A channel whose record is in no chunk (the writer put it in the summary only) is none of
         # the asked-for topics' as far as this scan can tell: not looked for again.
-        seen.update(indexes)
+        channels.seen.update(indexes)
     times, offsets = {}, {}
     for channel_id, entries in indexes.items():
-        topic = channels.get(channel_id)
+        topic = channels.asked.get(channel_id)
         if topic is None:
             continue
         at = entries["offset"]
@@ -186,48 +203,23 @@ def _indexed(
     return Chunk(chunk, times, offsets)
 
 
-def _learn_channels(
-    buffer: bytes, start: int, end: int, channels: dict[int, str], seen: set[int], topics: frozenset[str]
-) -> None:
-    for opcode, content, _ in _records(buffer, start, end):
-        if opcode == OP_CHANNEL:
-            _channel(buffer, content, channels, seen, topics)
-
-
-def _channel(
-    buffer: bytes, content: int, channels: dict[int, str], seen: set[int], topics: frozenset[str]
-) -> None:
-    (channel_id,) = _U16.unpack_from(buffer, content)
-    (topic_length,) = _U32.unpack_from(buffer, content + 4)
-    topic = buffer[content + 8 : content + 8 + topic_length].decode()
-    seen.add(channel_id)
-    if topic in topics:
-        channels[channel_id] = topic
-
-
-def _walked(chunk: bytes, channels: dict[int, str], seen: set[int], topics: frozenset[str]) -> Chunk:
+def _walked(chunk: bytes, channels: _Channels) -> Chunk:
     """A chunk's arrays from its records themselves (no index to read them from)."""
-    return _arrays(chunk, _records(chunk, 0, len(chunk)), channels, seen, topics)
+    return _arrays(chunk, _records(chunk, 0, len(chunk)), channels)
 
 
-def _arrays(
-    buffer: bytes,
-    records: Iterator[tuple[int, int, int]],
-    channels: dict[int, str],
-    seen: set[int],
-    topics: frozenset[str],
-) -> Chunk:
+def _arrays(buffer: bytes, records: Iterator[tuple[int, int, int]], channels: _Channels) -> Chunk:
     times: dict[str, list[int]] = {}
     offsets: dict[str, list[int]] = {}
     for opcode, content, _ in records:
         if opcode == OP_MESSAGE:
             channel_id, _, log_time, _ = _MESSAGE.unpack_from(buffer, content)
-            topic = channels.get(channel_id)
+            topic = channels.asked.get(channel_id)
             if topic is not None:
                 times.setdefault(topic, []).append(log_time)
                 offsets.setdefault(topic, []).append(content - _RECORD.size)
         elif opcode == OP_CHANNEL:
-            _channel(buffer, content, channels, seen, topics)
+            channels.read(buffer, content)
     return Chunk(
         buffer,
         {topic: np.array(values, dtype=np.uint64) for topic, values in times.items()},
