@@ -1,5 +1,6 @@
 """The control law for the desired effector point, as pure functions: the paper's three modes, and
-per-axis mixing and the bubble.
+per-axis mixing and the bubble, and the amplification of the body's motion that fits them to a small
+range of motion.
 
 Notation (paper, Section "Teleoperation control modes"): W the world frame, E_H the body frame (thorax
 or head marker), E* the desired effector frame. ``rotation_body_in_world`` is R_{W -> E_H}(t) (maps body
@@ -154,3 +155,51 @@ def bubble_link_step(
         position_body_in_world - position_held_in_world
     )
     return np.asarray(link_in_body + rotation_held_in_world.T @ (rate_per_s * lead) * dt_s, dtype=np.float64)
+
+
+def amplify_rotation(rotation_start_body_in_world: Mat3, rotation_body_in_world: Mat3, gain: float) -> Mat3:
+    """The body's rotation since t0 scaled by ``gain``, applied in the body frame at t0.
+
+    ``R_a = R0 Exp(k log(R0^T R(t)))``: the same axis as the body's turn since t0, ``k`` times its angle.
+    With ``k = 1`` it is R(t) to rounding (:func:`amplified_body_pose` then takes R(t) itself). The
+    amplified angle ``k |phi|`` wraps past pi: a gain is for a small range of motion, where it stays far
+    below.
+    """
+    turn = matrix_to_axis_angle(rotation_start_body_in_world.T @ rotation_body_in_world)
+    return np.asarray(rotation_start_body_in_world @ axis_angle_to_matrix(turn * gain), dtype=np.float64)
+
+
+def amplified_body_pose(
+    rotation_start_body_in_world: Mat3,
+    position_start_body_in_world: Vec3,
+    rotation_body_in_world: Mat3,
+    position_body_in_world: Vec3,
+    rotation_gain: float,
+    translation_gain: float,
+) -> tuple[Mat3, Vec3]:
+    """The pose the link is carried by when the body's motion since t0 is amplified
+    (``control.amplification``, fitted to the user's range of motion).
+
+    ``R_a = R0 Exp(k_r log(R0^T R(t)))`` and ``p_a = p0 + k_t (p(t) - p0)``; the paper's equations
+    (Eqs. 4-6, the bubble's) then run on (R_a, p_a) as on the body's own pose. At t0 it is the body's
+    pose exactly, so attaching the link never jumps. A gain of 1 takes the body's pose itself: the
+    paper's body mode, bit for bit.
+
+    Returns:
+        R_a (maps body coordinates to W), p_a [m].
+    """
+    rotation = (
+        rotation_body_in_world
+        if rotation_gain == 1.0
+        else amplify_rotation(rotation_start_body_in_world, rotation_body_in_world, rotation_gain)
+    )
+    position = (
+        position_body_in_world
+        if translation_gain == 1.0
+        else np.asarray(
+            position_start_body_in_world
+            + translation_gain * (position_body_in_world - position_start_body_in_world),
+            dtype=np.float64,
+        )
+    )
+    return rotation, position

@@ -5,6 +5,13 @@ link vector) and applies :mod:`daemon.control.equations` once per control step. 
 re-anchoring rule: whenever the link is (re)attached, by an explicit re-attach, a mode switch or the
 return of a lost body pose, it is reshaped at that instant from the *current desired point*, so the
 desired point never jumps.
+
+With an amplification (``control.amplification``, fitted to the user's range of motion by
+``bodylink range-calibrate``) the body's motion since t0 is scaled before the paper's equations see
+it (:func:`daemon.control.equations.amplified_body_pose`): body and dual mode carry the link by the
+amplified pose, mixed mode takes its body axes from it, and bubble mode measures the zone on the
+body's own turn and amplifies the excess past it. t0 is the last (re)attach, so re-anchoring never
+jumps either.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import numpy as np
 from common.rotations import RigidPose, Vec3
 from common.vocabulary import ControlMode
 from daemon.control.equations import (
+    amplified_body_pose,
     body_tip_position,
     bubble_link_step,
     bubble_position,
@@ -41,12 +49,16 @@ class ModeParameters:
         bubble_zone_rad: ``bubble`` mode's neutral zone, the body's turn since t0 [rad].
         bubble_rate_per_s: ``bubble`` mode's rate past the zone [1/s].
         bubble_zone_m: ``bubble`` mode's neutral zone, the body's displacement since t0 [m].
+        rotation_gain: the body's rotation since t0 is scaled by it (1: the paper's modes, bit for bit).
+        translation_gain: the body's translation since t0 is scaled by it (1: the paper's).
     """
 
     from_body: tuple[bool, bool, bool] = DEPTH_FROM_JOYSTICK
     bubble_zone_rad: float = float(np.deg2rad(10.0))
     bubble_rate_per_s: float = 2.0
     bubble_zone_m: float = 0.03
+    rotation_gain: float = 1.0
+    translation_gain: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,8 +67,9 @@ class LinkOutput:
 
     Attributes:
         desired_position_in_world: x_{W -> E*}(t) [m].
-        link_in_body: x_{E_H -> E*}(t) [m] (in joystick mode: the vector the display draws from the
-            body to the desired point; it plays no part in the control law there).
+        link_in_body: x_{E_H -> E*}(t) [m] (in joystick and mixed mode: the vector the display draws
+            from the body to the desired point; it plays no part in the control law there; with an
+            amplification: the link the amplified pose carries, ``x* = R_a l + p_a``).
         joystick_velocity_in_world: the joystick velocity actually applied this step [m/s] (zero
             when the mode ignores the joystick or the link is holding).
         holding: True when the mode needs a body pose and has none: the desired point stays put.
@@ -88,7 +101,8 @@ class BubbleState:
 
 
 class VirtualLink:
-    """Desired effector point from the body pose and the joystick (paper Eqs. 2-6, per-axis mixing, bubble).
+    """Desired effector point from the body pose and the joystick (paper Eqs. 2-6, per-axis mixing, bubble,
+    amplification).
 
     Args:
         mode: the initial mode.
@@ -118,6 +132,9 @@ class VirtualLink:
         # Bubble mode: the body's pose held to the zone, and where the body was in it at the last step.
         self._held_rotation_in_world = np.eye(3)
         self._held_position_in_world = np.zeros(3)
+        # The pose that carried the link at the last step (the body's own without an amplification).
+        self._carried_rotation_in_world = np.eye(3)
+        self._carried_position_in_world = np.zeros(3)
         self.bubble: BubbleState | None = None
 
     @property
@@ -155,11 +172,11 @@ class VirtualLink:
         self._desired_position_in_world = np.array(desired_position_in_world, dtype=np.float64)
         if self._mode in ("dual", "bubble") and body_pose_in_world is not None and self._anchored:
             # The bubble's rate grows the link as the joystick does in dual mode: reshaped the same way,
-            # from the pose that carries the link (held to the zone).
+            # from the pose that carries the link (held to the zone; amplified).
             if self._mode == "bubble":
                 rotation, position = self._held_rotation_in_world, self._held_position_in_world
             else:
-                rotation, position = body_pose_in_world.rotation, body_pose_in_world.position
+                rotation, position = self._carried_rotation_in_world, self._carried_position_in_world
             self._link_in_body = shape_link(rotation, position, self._desired_position_in_world)
 
     def _take_back_joystick_push(self, correction_in_world: Vec3) -> None:
@@ -225,6 +242,8 @@ class VirtualLink:
         applied = zero
         if self._mode == "bubble":
             return self._bubble_step(rotation, position, dt_s)
+        rotation, position = self._amplified(rotation, position)
+        self._carried_rotation_in_world, self._carried_position_in_world = rotation, position
         if self._mode == "dual":
             self._link_in_body = dual_link_step(
                 self._link_in_body, rotation, joystick_velocity_in_world, dt_s
@@ -233,12 +252,27 @@ class VirtualLink:
         self._desired_position_in_world = body_tip_position(rotation, position, self._link_in_body)
         return self._output(applied, holding=False)
 
+    def _amplified(self, rotation: np.ndarray, position: Vec3) -> tuple[np.ndarray, Vec3]:
+        """The pose that carries the link: the body's, its motion since t0 amplified."""
+        parameters = self._parameters
+        return amplified_body_pose(
+            self._start_rotation_in_world,
+            self._start_body_position_in_world,
+            rotation,
+            position,
+            parameters.rotation_gain,
+            parameters.translation_gain,
+        )
+
     def _bubble_step(self, rotation: np.ndarray, position: Vec3, dt_s: float) -> LinkOutput:
         parameters = self._parameters
         held, turn_rad = bubble_rotation(self._start_rotation_in_world, rotation, parameters.bubble_zone_rad)
         held_position, displacement_m = bubble_position(
             self._start_body_position_in_world, position, parameters.bubble_zone_m
         )
+        # The zone is the body's own; the amplification scales the posture and its excess past the zone.
+        held, held_position = self._amplified(held, held_position)
+        rotation, position = self._amplified(rotation, position)
         self._held_rotation_in_world, self._held_position_in_world = held, held_position
         past_zone = turn_rad > parameters.bubble_zone_rad or displacement_m > parameters.bubble_zone_m
         self.bubble = BubbleState(
@@ -263,6 +297,7 @@ class VirtualLink:
         if not self._anchored:  # t0: the body's axes now, the link to the desired point, no travel yet
             self._start_point_in_world = self._desired_position_in_world.copy()
             self._start_rotation_in_world = np.array(rotation, dtype=np.float64)
+            self._start_body_position_in_world = np.array(position, dtype=np.float64)
             self._start_link_in_body = shape_link(rotation, position, self._desired_position_in_world)
             self._joystick_travel_in_world = np.zeros(3)
             self._joystick_increment_in_world = np.zeros(3)
@@ -276,7 +311,7 @@ class VirtualLink:
         self._joystick_increment_in_world = (
             applied * dt_s
         )  # what of this step moves the point: the clamp's rule
-        body_tip = body_tip_position(rotation, position, self._start_link_in_body)
+        body_tip = body_tip_position(*self._amplified(rotation, position), self._start_link_in_body)
         self._desired_position_in_world = mixed_point(
             self._start_point_in_world,
             self._start_rotation_in_world,
