@@ -22,6 +22,11 @@ PAPER_MODES: tuple[ControlMode, ...] = ("joystick", "body", "dual")
 AxisSource = Literal["body", "joystick"]
 """Where one axis of the body frame takes its motion from, in ``mixed`` mode."""
 
+OrientationSource = Literal["held", "joystick", "body"]
+"""What turns the effector's desired orientation (``control.orientation.source``): ``held`` (the paper's,
+Eq. 2: the orientation of t0), ``joystick`` (the SpaceMouse's rotations, velocity), ``body`` (the body's
+rotation since t0, position)."""
+
 Status = Literal["disarmed", "armed", "stopping", "fault"]
 """The supervisor's state: only ``armed`` moves the arm; ``stopping`` ramps to zero; ``fault`` is latched."""
 STATUSES: tuple[Status, ...] = ("disarmed", "armed", "stopping", "fault")
