@@ -15,6 +15,19 @@ control:
     zone_deg: 10.0        # inside this turn of the body since t0 the link is rigid (body mode) [deg]
     zone_m: 0.03          # ... and inside this displacement of the body since t0 [m]
     rate_per_s: 2.0       # past it, the tip moves at this rate per metre it leads the zone's border [1/s]
+  attach:                 # attach and detach per task
+    start_attached: true  # attached from the arm on (the paper's); false: the arm holds still until attached
+    detach_on_target: false   # a reached target detaches the link: one attach per task
+    pointer: none         # the attach gesture: none | head (the head's forward axis) | gaze (inputs.gaze)
+    dwell_s: 1.0          # the pointer rests on the effector this long to attach [s]
+    cone_deg: 6.0         # "on the effector": within this angle of the ray, seen from its origin [deg]
+    radius_m: 0.05        # ... or within this distance of the ray [m]
+    pointer_max_age_s: 0.2    # an older gaze ray is not used [s]
+  orientation:            # what turns the effector's desired orientation
+    source: held          # held (the orientation at t0, the paper's) | joystick (SpaceMouse rotations) | body
+    joystick_gain_rad_s: 0.6   # joystick: angular speed at full twist [rad/s]
+    body_gain: 1.0        # body: fraction of the body's rotation since t0 applied (1: turns as the body) [1]
+    lead_limit_deg: 30.0  # the desired orientation leads the effector's by at most this [deg]
   gain_per_s: 0.5         # resolved-rate gain k [1/s] (the paper's value)
   damping: 0.02           # damping of the pseudo-inverse
   joint_speed_limit_rad_s: 0.5
@@ -30,6 +43,11 @@ control:
     body_boxes: []                # keep-out boxes in the body frame E_H, moving with it: [{min_m, max_m}] [m]
     max_iterations: 100           # solver iteration cap per tick
     time_limit_s: 0.005           # a solve that takes longer (checked after it) is a failure and a stop [s]
+  amplification:          # the body's motion since t0 scaled before the link sees it (1, 1: the paper's modes)
+    rotation_gain: 1.0          # the body's rotation since t0 times this swings the link
+    translation_gain: 1.0       # ... and its translation since t0 times this moves it
+    pivot_in_body_m: [0.0, 0.0, 0.0]   # the point the body turns about, in E_H (the link swings about it) [m]
+  range_fit: null         # a participant's range file (bodylink range-calibrate): sets amplification and the bubble
 
 robot:
   model: gen3             # gen3 (Kinova Gen3 7-DOF) | jaco2 (Kinova Jaco 2 6-DOF)
@@ -51,6 +69,8 @@ inputs:
     gain_m_s: 0.2         # speed of the desired point at full deflection [m/s]
     deadband: 0.08        # fraction of full scale read as zero
     axes_in_world: ["+x", "+y", "+z"]   # world axis of device x, y, z
+  gaze:
+    kind: none            # none | hololens (the headset's eye gaze on <prefix>/headset/gaze)
   body_age_limits:        # age of the newest body sample, from receipt on the daemon clock [s]
     decelerate_s: 0.05    #   older: a controlled stop starts (latched: re-arm to go on)
     zero_s: 0.1           #   older: the command is exactly zero
@@ -138,6 +158,8 @@ safety:                   # the safety layer (README: "Safety"); every value is 
     disarm: null
     stop: null
     reattach: null
+    attach: null                        # attach the link (control.attach)
+    detach: null                        # detach it: the arm holds still
 
 record:
   path: null              # MCAP file of every input, state and event (bodylink replay); "{start}": the start time

@@ -17,6 +17,8 @@ import threading
 from dataclasses import dataclass, field
 from typing import Generic, Protocol, TypeVar, runtime_checkable
 
+import numpy as np
+
 from common.arrays import FloatArray
 from common.errors import BodylinkError
 
@@ -48,11 +50,19 @@ class JoystickSample:
         deflection: translation deflection per device axis, unitless, nominally -1..1, shape (3,).
         buttons: pressed state of each button, device order.
         receive_time_s: daemon monotonic time of the report that produced this value [s].
+        rotation_deflection: rotation (twist) deflection about each device axis, right-handed, unitless,
+            nominally -1..1, shape (3,); zeros for a device or a producer without rotations (and in
+            recordings made before they were read). Used only with ``control.orientation.source: joystick``.
     """
 
     deflection: FloatArray
     buttons: tuple[bool, ...] = ()
     receive_time_s: float = 0.0
+    rotation_deflection: FloatArray = field(default_factory=lambda: NO_ROTATION)
+
+
+NO_ROTATION: FloatArray = np.zeros(3)
+NO_ROTATION.setflags(write=False)  # one read-only zero serves every sample without rotations
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +102,23 @@ class RobotDescription:
     @property
     def joint_count(self) -> int:
         return len(self.velocity_limits_rad_s)
+
+
+@dataclass(frozen=True, slots=True)
+class GazeSample:
+    """One gaze ray of the headset wearer, in the world frame W.
+
+    Attributes:
+        origin_in_world: where the ray starts [m], shape (3,).
+        direction_in_world: where it points, unit length, shape (3,).
+        receive_time_s: daemon monotonic time when the ray was received [s].
+        device_time_s: the sender's own stamp [s], for latency figures only (None if unknown).
+    """
+
+    origin_in_world: FloatArray
+    direction_in_world: FloatArray
+    receive_time_s: float
+    device_time_s: float | None = None
 
 
 class AdapterError(BodylinkError):
@@ -150,6 +177,19 @@ class JoystickSource(Adapter, Protocol):
         A joystick at rest is silent: silence alone is not a fault, a non-zero value that stops
         being refreshed is.
         """
+        ...
+
+
+@runtime_checkable
+class GazeSource(Adapter, Protocol):
+    """Where the gaze ray comes from (a headset's eye tracking), for the attach gesture."""
+
+    def latest(self, now_s: float) -> GazeSample | None:
+        """The newest valid ray received up to ``now_s``, or None if there has been none."""
+        ...
+
+    def health(self, now_s: float) -> str | None:
+        """None while the source works; else a short reason (``"no_headset"``, ``"tracking_lost"``)."""
         ...
 
 

@@ -71,6 +71,10 @@ _REGISTRY: dict[str, dict[str, str]] = {
         "spacemouse": "adapters.spacemouse.device:create",
         "zenoh": "adapters.bridge.subscriber:create_joystick_source",
     },
+    "gaze": {
+        "hololens": "adapters.hololens.gaze:create",
+        "simulated": "apps.participant.gaze:create_gaze_source",
+    },
     "robot": {
         "fake": "adapters.loopback.fake_robot:create",
         "kortex": "adapters.kinova.kortex_robot:create",

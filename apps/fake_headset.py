@@ -1,6 +1,7 @@
 """A fake HoloLens app: publishes head poses from its own Zenoh session, like the real headset does.
 
-It writes the same JSON messages (``protocol.headset``) on the same keys, in either axis
+It writes the same JSON messages (``protocol.headset``, and the gaze rays of ``protocol.gaze``) on the
+same keys, in either axis
 convention, and declares the headset's liveliness token, so tests and loopback runs exercise the
 real adapter end to end. Poses are given in the right-handed convention (x forward, y left, z up)
 and converted to Unity's axes when the fake plays a Unity app, the inverse of what the adapter does.
@@ -28,6 +29,7 @@ from adapters.hololens.frames import position_right_handed_to_unity, quat_right_
 from daemon.config.models import ZenohConfig
 from daemon.report.zenoh_security import ZenohSecurityConfig
 from daemon.report.zenoh_session import zenoh_config as daemon_zenoh_config
+from protocol.gaze import HeadsetGazeMessage, encode_headset_gaze
 from protocol.headset import HeadsetFrame, HeadsetPoseMessage, TrackingState, encode_headset_pose
 from protocol.keys import Keys
 
@@ -230,6 +232,62 @@ class FakeHeadset:
         """Publish a right-handed head pose in W_AR (see :meth:`message` for the keyword fields)."""
         message = self.message(position_head_in_headset_world, quat_head_in_headset_world_xyzw, **fields)
         self.publish_raw(json_utility_payload(message) if self.json_utility else encode_headset_pose(message))
+        return message
+
+    def gaze_message(
+        self,
+        origin_in_headset_world: Sequence[float],
+        direction_in_headset_world: Sequence[float],
+        *,
+        frame: HeadsetFrame | None = None,
+        tracking: TrackingState | None = "tracked",
+    ) -> HeadsetGazeMessage:
+        """The gaze message the app would send for a right-handed ray in W_AR (``protocol.gaze``).
+
+        Args:
+            origin_in_headset_world: where the ray starts, right-handed (x forward, y left, z up) [m].
+            direction_in_headset_world: where it points, right-handed (any length above the minimum).
+            frame: convention to write the message in (default: the fake's own).
+            tracking: eye tracking state to report.
+        """
+        frame = self.frame if frame is None else frame
+        if frame == "unity_left_handed":
+            # A direction changes axes as a position does (the map is linear).
+            origin = position_right_handed_to_unity(origin_in_headset_world).tolist()
+            direction = position_right_handed_to_unity(direction_in_headset_world).tolist()
+        else:
+            origin = [float(value) for value in origin_in_headset_world]
+            direction = [float(value) for value in direction_in_headset_world]
+        return HeadsetGazeMessage(
+            t_device_s=float(self._clock()),
+            frame=frame,
+            origin=(float(origin[0]), float(origin[1]), float(origin[2])),
+            direction=(float(direction[0]), float(direction[1]), float(direction[2])),
+            tracking=tracking,
+            frame_number=self._frame_number,
+        )
+
+    def publish_gaze(
+        self,
+        origin_in_headset_world: Sequence[float],
+        direction_in_headset_world: Sequence[float],
+        **fields: Any,
+    ) -> HeadsetGazeMessage:
+        """Publish a right-handed gaze ray in W_AR on ``<prefix>/headset/gaze`` (dropped when congested,
+        as the poses are: a stale gaze is worth nothing)."""
+        import zenoh
+
+        if self._session is None:
+            raise RuntimeError("FakeHeadset is not open")
+        message = self.gaze_message(origin_in_headset_world, direction_in_headset_world, **fields)
+        self._session.put(
+            self._keys.headset_gaze,
+            encode_headset_gaze(message),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME,
+            express=True,
+        )
         return message
 
     def publish_raw(self, payload: bytes) -> None:

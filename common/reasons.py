@@ -85,6 +85,7 @@ class LimitReason(StrEnum):
     failure of the QP servo the reason of a controlled stop)."""
 
     LINK_HOLDING = "link_holding"
+    LINK_DETACHED = "link_detached"  # control.attach: the link is detached, the arm holds still
     SPEED_LIMITED = "speed_limited"  # the servo's own caps
     TARGET_WORKSPACE = "target_workspace"  # target_workspace:<face>, the desired point clamped
     TARGET_KEEP_OUT = "target_keep_out"  # target_keep_out:<box>:<face>

@@ -52,13 +52,22 @@ from daemon.commands.queue import CommandQueue, CommandReply, CommandRequest, Re
 from daemon.config.models import Config
 from daemon.control.link_controller import LinkController
 from daemon.control.robot_model import RobotModel
+from daemon.decide.attach import AttachGesture
 from daemon.decide.gate import arm_problems, input_cut_reason, input_stop_reason, robot_problem
 from daemon.decide.reports import ButtonPresses, ReportInbox
 from daemon.decide.supervisor import SafetySupervisor
 from daemon.limit.output_limiter import OutputLimits, limit_command, ramp_down
 from daemon.limit.stop_profile import time_to_zero_deadline_s
-from daemon.report.state_message import KeepOutTally, TickSummary, build_state, construct, vec3
+from daemon.report.state_message import (
+    KeepOutTally,
+    TickSummary,
+    attach_message,
+    build_state,
+    construct,
+    vec3,
+)
 from daemon.sense.input_frame import InputFrame, InputReader
+from daemon.sense.pointer import PointerReader
 from daemon.stages import Control, Decision, Output, Sensed
 from daemon.task.task import FreeTeleoperation, Task, TaskView
 from daemon.task.trial import TargetResult, Trial
@@ -66,7 +75,7 @@ from protocol.state import StateMessage, TargetMessage
 
 Display = Callable[[StateMessage], None]
 log = logging.getLogger("bodylink.pipeline")
-_BUTTON_COMMANDS = ("arm", "disarm", "stop", "reattach")
+_BUTTON_COMMANDS = ("arm", "disarm", "stop", "reattach", "attach", "detach")
 
 
 class ControlPipeline:
@@ -81,6 +90,8 @@ class ControlPipeline:
         commands: the queue operator commands arrive on (a new one if None).
         stop_robot: the best-effort robot stop (bounded in time by the runtime); ``robot.stop``
             if None.
+        pointer: the attach gesture's pointer (``control.attach.pointer``); None: the configured one,
+            which must not need a gaze source (a gaze pointer is built with its source and handed in).
     """
 
     def __init__(
@@ -92,6 +103,7 @@ class ControlPipeline:
         task: Task | None = None,
         commands: CommandQueue | None = None,
         stop_robot: Callable[[], None] | None = None,
+        pointer: PointerReader | None = None,
     ) -> None:
         self.config = config
         self.model = model
@@ -133,6 +145,15 @@ class ControlPipeline:
         self._body_boxes = config.control.solver == "qp" and bool(config.control.qp.body_boxes)
         self.task_errors = 0
         self.last_state: StateMessage | None = None
+        attach = config.control.attach
+        self.attached = attach.start_attached
+        self.pointer = (
+            pointer if pointer is not None else PointerReader(attach.pointer, None, attach.pointer_max_age_s)
+        )
+        self.gesture = AttachGesture(attach)
+        if attach.detach_on_target:
+            # One attach per task: a target reached lets go of the link (act stage, after the task).
+            self.on_target_reached.append(lambda _reached: self._detach())
 
     @property
     def mode(self) -> ControlMode:
@@ -237,6 +258,11 @@ class ControlPipeline:
         status_before = self.supervisor.status
         self._apply_faults(now_s, sensed.robot_issue)
         self._apply_commands(now_s, frame, sensed.robot_issue, sensed.effector_pose_in_world)
+        ray = self.pointer.read(now_s, frame.body_pose_in_world)
+        may_attach = self.supervisor.status == "armed" and not self.attached
+        gesture = self.gesture.update(ray, sensed.effector_pose_in_world.position, now_s, may_attach)
+        if gesture.attached_now:
+            self._attach(sensed.effector_pose_in_world)
         if self.supervisor.status == "armed":
             stop_reason = input_stop_reason(self.mode, frame, self._body_boxes)
             if stop_reason is not None:
@@ -251,13 +277,19 @@ class ControlPipeline:
             body, joystick = self.config.inputs.body_age_limits, self.config.inputs.joystick_age_limits
             stop_time_left_s = time_to_zero_deadline_s(self.mode, frame, body, joystick, self._body_boxes)
             cut_reason = input_cut_reason(self.mode, frame, body, joystick, self._body_boxes)
-        return Decision(status_before, status, reasons, stop_time_left_s, cut_reason)
+        return Decision(
+            status_before, status, reasons, stop_time_left_s, cut_reason, self.attached, gesture
+        )
 
     # 3. Control: the paper's law and the servo, while armed ---------------------------------------
     def _control(self, sensed: Sensed, decision: Decision) -> Control:
         if decision.status != "armed":
             held = self.control_law.held_output(self._effector_position_shown, decision.status == "stopping")
             return Control(held, np.zeros(self.model.joint_count), ())
+        if not decision.attached:
+            # Detached: the arm holds still (the limiter ramps the last command to zero).
+            held = self.control_law.held_output(self._effector_position_shown, stopping=False)
+            return Control(held, np.zeros(self.model.joint_count), (LimitReason.LINK_DETACHED,))
         reasons: list[str] = []
         link_output, raw = self.control_law.step(
             sensed.frame,
@@ -344,6 +376,8 @@ class ControlPipeline:
         state = build_state(
             now_s, self.tick, self.mode, summary, sensed.frame, link_output, self._effector_position_shown,
             sensed.feedback.positions_rad, command, target, keep_out, self.keep_out_tally,
+            attach_message(self.attached, self.pointer.pointer, decision.gesture),
+            self.control_law.orientation_view(),
         )  # fmt: skip
         self.tick += 1
         self.last_state = state
@@ -471,6 +505,11 @@ class ControlPipeline:
         if request.name == "reattach":
             self.control_law.reattach()
             return None
+        if request.name == "attach":
+            return self._attach(effector_pose)
+        if request.name == "detach":
+            self._detach()
+            return None
         if request.name in self.task.commands:
             try:
                 return self.task.execute(request.name, request.argument, now_s, self)
@@ -494,6 +533,25 @@ class ControlPipeline:
                 return problems[0]
         self.control_law.set_mode(mode)
         return None
+
+    def _attach(self, effector_pose: RigidPose) -> str | None:
+        """Attach the link: while armed, a new t0 at the effector (Eq. 2), so the arm does not move by
+        itself; disarmed, the next arm anchors it. Attaching an attached link changes nothing."""
+        if self.attached:
+            return None
+        if self.supervisor.status == "armed":
+            pose_finite = np.all(np.isfinite(effector_pose.position)) and np.all(
+                np.isfinite(effector_pose.rotation)
+            )
+            if not pose_finite:
+                return RobotProblem.EFFECTOR_POSE_NON_FINITE
+            self.control_law.anchor(effector_pose)
+        self.attached = True
+        return None
+
+    def _detach(self) -> None:
+        """Detach the link: the arm holds still until the next attach."""
+        self.attached = False
 
     def _anchor(self, effector_pose: RigidPose) -> None:
         """At an arm: the desired pose starts at the effector, orientation held (Eq. 2); no jump."""

@@ -37,11 +37,12 @@ from daemon.pipeline import ControlPipeline, Display
 from daemon.record import Recorder, RecordingOpenError
 from daemon.record.channels import RUN_TOPIC
 from daemon.record.run_info import run_message
-from daemon.record.taps import TappedRobot, TickTape, tapped_body, tapped_joystick
+from daemon.record.taps import TappedRobot, TickTape, tapped_body, tapped_gaze, tapped_joystick
 from daemon.report.state_publisher import StatePublisher
 from daemon.report.systemd import SystemdNotifier
 from daemon.report.zenoh_session import ZenohError, open_session
 from daemon.sense.input_frame import LiveInputs
+from daemon.sense.pointer import PointerReader
 from daemon.task.task import EventSink, FreeTeleoperation, SingleTrial, Task
 from protocol.keys import Keys
 from protocol.state import StateMessage
@@ -151,11 +152,13 @@ class Daemon:
         )
         # Every slot is tried even when an earlier one failed, so that one start names every missing
         # piece (vendor library, device, server) instead of one per attempt.
-        slots = (
+        slots: tuple[tuple[str, Any], ...] = (
             ("body", config.inputs.body),
             ("joystick", config.inputs.joystick),
             ("robot", config.robot.adapter),
         )
+        if config.inputs.gaze.kind != "none":
+            slots = (*slots, ("gaze", config.inputs.gaze))
         opened: dict[str, Any] = {}
         problems: list[str] = []
         for slot, slot_config in slots:
@@ -187,6 +190,8 @@ class Daemon:
             # Every value the tick reads from the adapters goes to the recording, as it was read.
             self.tape = TickTape(self.recorder)
             body, joystick = tapped_body(body, self.tape), tapped_joystick(joystick, self.tape)
+            if "gaze" in opened:
+                opened["gaze"] = tapped_gaze(opened["gaze"], self.tape)
             robot = TappedRobot(robot, self.tape, self.clock.now)
             self.robot = robot  # every stop, the watchdog's too, goes through the tap
         inputs = LiveInputs(
@@ -196,6 +201,7 @@ class Daemon:
             config.inputs.body_age_limits,
             config.inputs.joystick_age_limits,
             config.safety,
+            config.control.orientation.rotations_gain_rad_s,
         )
         task = self._task
         if task is None and self._task_factory is not None:
@@ -210,6 +216,9 @@ class Daemon:
             task,
             commands=self.commands,
             stop_robot=self._stop_robot_bounded,
+            pointer=PointerReader(
+                config.control.attach.pointer, opened.get("gaze"), config.control.attach.pointer_max_age_s
+            ),
         )
         if config.zenoh.enabled:
             self.publisher = StatePublisher(self.zenoh_session(), self.keys, config.zenoh.state_rate_hz)

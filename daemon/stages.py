@@ -13,6 +13,7 @@ from common.arrays import FloatArray
 from common.rotations import RigidPose
 from common.vocabulary import Status
 from daemon.control.virtual_link import LinkOutput
+from daemon.decide.attach import NO_GESTURE, GestureView
 from daemon.sense.input_frame import InputFrame
 
 
@@ -53,6 +54,8 @@ class Decision:
             None when not stopping or when no input has a deadline.
         cut_reason: while stopping, the input past its zero deadline (the command must be exactly zero
             now, ramp or not), else None.
+        attached: the virtual link drives the arm (``control.attach``); detached, the arm holds still.
+        gesture: the attach gesture this tick (its dwell on the effector).
     """
 
     status_before: Status
@@ -60,6 +63,8 @@ class Decision:
     reasons: tuple[str, ...]
     stop_time_left_s: float | None
     cut_reason: str | None = None
+    attached: bool = True
+    gesture: GestureView = NO_GESTURE
 
 
 @dataclass(frozen=True, slots=True)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-DAEMON_COMMANDS = ("arm", "disarm", "stop", "reattach", "mode")
+DAEMON_COMMANDS = ("arm", "disarm", "stop", "reattach", "mode", "attach", "detach")
 """The commands of the control loop itself (``bodylink arm``, ...)."""
 SESSION_COMMANDS = ("next", "abort", "redo", "gain", "keep")
 """The commands of a study session (``bodylink session next``, ...): refused by a daemon that runs none."""
@@ -50,6 +50,11 @@ class Keys:
     def headset_pose(self) -> str:
         """Head pose published by the AR headset app."""
         return f"{self.prefix}/headset/pose"
+
+    @property
+    def headset_gaze(self) -> str:
+        """Gaze ray published by an AR headset with eye tracking (``protocol.gaze``)."""
+        return f"{self.prefix}/headset/gaze"
 
     @property
     def headset_alive(self) -> str:

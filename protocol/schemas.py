@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 from protocol.commands import CommandReplyMessage, CommandRequestMessage
+from protocol.gaze import HeadsetGazeMessage
 from protocol.headset import HeadsetPoseMessage
 from protocol.keys import COMMANDS, Keys
 from protocol.samples import BodySampleMessage, JoystickSampleMessage
@@ -43,6 +44,11 @@ def message_schemas(prefix: str = "bodylink") -> dict[str, dict[str, Any]]:
             "key": keys.headset_pose,
             "direction": "headset -> daemon",
             "schema": HeadsetPoseMessage.model_json_schema(),
+        },
+        "headset_gaze": {
+            "key": keys.headset_gaze,
+            "direction": "headset -> daemon (eye tracking; the attach gesture, control.attach)",
+            "schema": HeadsetGazeMessage.model_json_schema(),
         },
         "body_sample": {
             "key": keys.bridged_input("body", "*"),

@@ -11,7 +11,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from common.errors import BodylinkError
-from common.vocabulary import ControlMode, Status
+from common.vocabulary import ControlMode, OrientationSource, Status
 from protocol.codec import decode_bounded
 
 SCHEMA_VERSION: Literal[2] = 2
@@ -101,6 +101,32 @@ class BubbleMessage(_Frozen):
     past_zone: bool = Field(description="past the zone: the excess drives the link's tip at the rate")
 
 
+class AttachMessage(_Frozen):
+    """The virtual link's attachment and the attach gesture (``control.attach``): what the headset shows
+    (a ring filling around the effector while the wearer's head or gaze dwells on it)."""
+
+    attached: bool = Field(description="the link drives the arm; detached, the arm holds still")
+    pointer: Literal["none", "head", "gaze"] = Field(description="what the attach gesture points with")
+    on_effector: bool = Field(description="the pointer's ray is on the effector this tick")
+    progress: float = Field(ge=0.0, le=1.0, description="the dwell so far over control.attach.dwell_s")
+    angle_deg: float | None = Field(
+        None, description="the ray's angle from the effector, seen from its origin [deg]; null with no ray"
+    )
+
+
+class OrientationMessage(_Frozen):
+    """What turns the effector's desired orientation (``control.orientation.source`` not ``held``)."""
+
+    source: OrientationSource = Field(description="joystick (the cap's rotations) | body (its turn since t0)")
+    desired_quat_xyzw: Quaternion = Field(description="the desired effector orientation R* in W (x, y, z, w)")
+    angular_velocity_in_world: Vector3 = Field(
+        description="the joystick's angular velocity applied this tick [rad/s] (zero with body, or not armed)"
+    )
+    lead_limited: bool = Field(
+        description="R* was held back at control.orientation.lead_limit_deg from the effector's orientation"
+    )
+
+
 class KeepOutMessage(_Frozen):
     """What the QP servo keeps apart this tick: every box and every arm point."""
 
@@ -153,6 +179,14 @@ class StateMessage(_Frozen):
     target: TargetMessage | None = Field(description="the current target, null when none is shown")
     bubble: BubbleMessage | None = Field(
         None, description="bubble mode's zone and where the body is in it; null in the other modes"
+    )
+    orientation: OrientationMessage | None = Field(
+        None,
+        description="the desired orientation and what turns it; null while it is held (the paper's, "
+        "control.orientation.source: held)",
+    )
+    attach: AttachMessage | None = Field(
+        None, description="the link's attachment and the attach gesture; null from daemons before it"
     )
     keep_out: KeepOutMessage | None = Field(
         None,

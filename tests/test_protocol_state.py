@@ -75,6 +75,19 @@ def state_document(**overrides: Any) -> dict[str, Any]:
             "zone_m": 0.03,
             "past_zone": True,
         },
+        "orientation": {
+            "source": "joystick",
+            "desired_quat_xyzw": [0.0, 0.7071068, 0.0, 0.7071068],
+            "angular_velocity_in_world": [0.0, 0.0, 0.6],
+            "lead_limited": False,
+        },
+        "attach": {
+            "attached": False,
+            "pointer": "gaze",
+            "on_effector": True,
+            "progress": 0.4,
+            "angle_deg": 2.5,
+        },
         "keep_out": {
             "boxes": [
                 {

@@ -39,3 +39,24 @@ class HoloLensConfig(StrictModel):
         le=60.0,
         description="health() reports 'relocalized' for this long after the headset's world moved [s]",
     )
+
+
+class HoloLensGazeConfig(StrictModel):
+    """Gaze rays from a HoloLens 2 app publishing on ``<prefix>/headset/gaze`` (``protocol.gaze``).
+
+    The ray is in the headset's world W_AR (either axis convention, named in each message); the adapter
+    converts it to right-handed axes and registers it into W with ``headset_world_in_world``, the same
+    registration as the head pose's (give both the same transform).
+    """
+
+    kind: Literal["hololens"] = "hololens"
+    headset_world_in_world: TransformConfig = Field(
+        default_factory=TransformConfig,
+        description="registration: pose of the right-handed headset world W_AR in W (identity: W is W_AR)",
+    )
+
+
+class NoGazeConfig(StrictModel):
+    """No gaze input (the default): the attach gesture can point with the head, or not at all."""
+
+    kind: Literal["none"] = "none"

@@ -44,6 +44,8 @@ _HELP = {
     "stop": "controlled stop now, latched until re-armed",
     "reattach": "re-attach the virtual link to the current effector position",
     "mode": "switch the control mode",
+    "attach": "attach the virtual link (a new t0 at the effector); detached, the arm holds still",
+    "detach": "detach the virtual link: the arm holds still until the next attach",
     "status": "print the daemon's status, mode and reasons (one state message)",
 }
 

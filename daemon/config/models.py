@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator, model_validator
 
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
-from adapters.hololens.config import HoloLensConfig
+from adapters.hololens.config import HoloLensConfig, HoloLensGazeConfig, NoGazeConfig
 from adapters.joystick_mapping import JoystickMappingConfig
 from adapters.kinova.config import KortexRobotConfig
 from adapters.loopback.config import (
@@ -22,13 +22,16 @@ from adapters.loopback.config import (
     SimulatedJoystickConfig,
     SimulatedOperatorConfig,
 )
+from adapters.loopback.gaze_config import SimulatedGazeConfig
 from adapters.natnet.config import NatNetConfig
 from adapters.spacemouse.config import SpaceMouseConfig
 from common.config_base import StrictModel, TransformConfig
 
 # Adapter config models import only pydantic: choosing an adapter by name imports no vendor library.
-from common.vocabulary import AxisSource, ControlMode
+from common.vocabulary import AxisSource, ControlMode, OrientationSource
+from daemon.config.attach import AttachConfig
 from daemon.config.calibration import CALIBRATED_KEYS, AppliedCalibration
+from daemon.config.range_file import AppliedRangeFit
 from daemon.config.record import RecordConfig
 from daemon.config.safety import AgeLimits, SafetyConfig, Vector3
 from daemon.config.session import BUTTON_LIMIT, SessionConfig
@@ -141,6 +144,24 @@ class MixingConfig(StrictModel):
         return x, y, z
 
 
+class AmplificationConfig(StrictModel):
+    """The body's motion since t0 scaled before the link sees it (body, dual, mixed and bubble mode):
+    a small range of motion made to cover the task sphere. ``bodylink range-calibrate`` fits it to a
+    participant (``control.range_fit``); 1 and 1 are the paper's modes, bit for bit."""
+
+    rotation_gain: float = Field(
+        1.0, ge=0.1, le=10.0, description="the body's rotation since t0 times this swings the link [1]"
+    )
+    translation_gain: float = Field(
+        1.0, ge=0.1, le=20.0, description="the body's translation since t0 times this moves the link [1]"
+    )
+    pivot_in_body_m: Vector3 = Field(
+        (0.0, 0.0, 0.0),
+        description="the point the body turns about, in E_H [m]: the link swings about it, its translation "
+        "is the one scaled (0: E_H's origin)",
+    )
+
+
 class BubbleConfig(StrictModel):
     """``bubble`` mode: the neutral zone of the body's turn since t0, and the rate past it."""
 
@@ -163,6 +184,46 @@ class BubbleConfig(StrictModel):
         return math.radians(self.zone_deg)
 
 
+class OrientationConfig(StrictModel):
+    """What turns the effector's desired orientation; ``held`` (the paper's) keeps the orientation of t0."""
+
+    source: OrientationSource = Field(
+        "held",
+        description="held (the orientation at t0, Eq. 2) | joystick (the SpaceMouse's rotations turn it, "
+        "velocity) | body (the body's rotation since t0 turns it, position)",
+    )
+    joystick_gain_rad_s: float = Field(
+        0.6,
+        gt=0.0,
+        le=1.74,
+        description="joystick: angular speed of the desired orientation at full twist [rad/s]",
+    )
+    body_gain: float = Field(
+        1.0,
+        ge=0.0,
+        le=2.0,
+        description="body: fraction of the body's rotation since t0 applied to the effector's orientation "
+        "at t0 [1] (1: the effector turns as the body does, 0: held)",
+    )
+    lead_limit_deg: float = Field(
+        30.0,
+        gt=0.0,
+        le=90.0,
+        description="the desired orientation leads the effector's by at most this angle [deg] (no wind-up)",
+    )
+
+    @property
+    def lead_limit_rad(self) -> float:
+        """``lead_limit_deg`` [rad]."""
+        return math.radians(self.lead_limit_deg)
+
+    @property
+    def rotations_gain_rad_s(self) -> float | None:
+        """The joystick's angular speed at full twist where its rotations drive the orientation
+        (``source: joystick``) [rad/s]; None elsewhere: then the rotations are not read at all."""
+        return self.joystick_gain_rad_s if self.source == "joystick" else None
+
+
 class ControlConfig(StrictModel):
     mode: ControlMode = Field(
         "dual",
@@ -171,6 +232,8 @@ class ControlConfig(StrictModel):
     )
     mixing: MixingConfig = Field(default_factory=MixingConfig)
     bubble: BubbleConfig = Field(default_factory=BubbleConfig)
+    orientation: OrientationConfig = Field(default_factory=OrientationConfig)
+    attach: AttachConfig = Field(default_factory=AttachConfig)
     gain_per_s: float = Field(0.5, gt=0.0, le=5.0, description="resolved-rate gain k [1/s]")
     damping: float = Field(
         0.02, ge=0.0, le=1.0, description="damping of the pseudo-inverse (lambda, in twist units)"
@@ -191,6 +254,35 @@ class ControlConfig(StrictModel):
         "dls", description="dls: damped pseudo-inverse | qp: constrained QP (joint limits, keep-out boxes)"
     )
     qp: QpConfig = Field(default_factory=QpConfig)
+    amplification: AmplificationConfig = Field(default_factory=AmplificationConfig)
+    range_fit: AppliedRangeFit | None = Field(
+        None,
+        description="the participant's range-of-motion file behind amplification and the bubble's zone "
+        "and rate: given as a path (control.range_fit: FILE), written by the loader with the file's content",
+    )
+
+    @model_validator(mode="after")
+    def _range_fit_is_the_gains_in_use(self) -> ControlConfig:
+        # A recording keeps it as the evidence behind its gains: it must be the fit that set them.
+        fit = self.range_fit
+        if fit is None:
+            return self
+        derived = fit.derived
+        in_use = (
+            ("amplification.rotation_gain", self.amplification.rotation_gain, derived.rotation_gain),
+            ("amplification.translation_gain", self.amplification.translation_gain, derived.translation_gain),
+            ("amplification.pivot_in_body_m", self.amplification.pivot_in_body_m, derived.pivot_in_body_m),
+            ("bubble.zone_deg", self.bubble.zone_deg, derived.bubble_zone_deg),
+            ("bubble.zone_m", self.bubble.zone_m, derived.bubble_zone_m),
+            ("bubble.rate_per_s", self.bubble.rate_per_s, derived.bubble_rate_per_s),
+        )
+        for key, value, fitted in in_use:
+            if value != fitted:
+                raise ValueError(
+                    f"control.{key} {value!r} is not the fit's {fitted!r} (control.range_fit, the file "
+                    f"{fit.file!r}): give the fit as control.range_fit: FILE"
+                )
+        return self
 
 
 RobotAdapterConfig = Annotated[FakeRobotConfig | KortexRobotConfig, Field(discriminator="kind")]
@@ -211,6 +303,9 @@ class RobotConfig(StrictModel):
 BodyInputConfig = Annotated[
     SimulatedBodyConfig | NatNetConfig | HoloLensConfig | ZenohBodyInputConfig, Field(discriminator="kind")
 ]
+GazeInputConfig = Annotated[
+    NoGazeConfig | HoloLensGazeConfig | SimulatedGazeConfig, Field(discriminator="kind")
+]
 JoystickInputConfig = Annotated[
     SimulatedJoystickConfig | SpaceMouseConfig | ZenohJoystickInputConfig, Field(discriminator="kind")
 ]
@@ -220,6 +315,11 @@ class InputsConfig(StrictModel):
     body: BodyInputConfig = Field(default_factory=SimulatedBodyConfig)
     joystick: JoystickInputConfig = Field(default_factory=SimulatedJoystickConfig)
     joystick_mapping: JoystickMappingConfig = Field(default_factory=JoystickMappingConfig)
+    gaze: GazeInputConfig = Field(
+        default_factory=NoGazeConfig,
+        description="none | hololens | simulated (the loopback participant's eyes): the gaze ray "
+        "(control.attach.pointer: gaze)",
+    )
     body_age_limits: AgeLimits = Field(
         default_factory=AgeLimits,
         description="body sample ages: a stop starts / the command is zero / the source is lost [s]",
@@ -319,6 +419,15 @@ class Config(StrictModel):
             raise ValueError(
                 f"control.cartesian_speed_limit_m_s {self.control.cartesian_speed_limit_m_s} must not exceed "
                 f"safety.cartesian_speed_hard_cap_m_s {self.safety.cartesian_speed_hard_cap_m_s}"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _gaze_pointer_has_a_gaze(self) -> Config:
+        if self.control.attach.pointer == "gaze" and self.inputs.gaze.kind == "none":
+            raise ValueError(
+                "control.attach.pointer 'gaze' needs a gaze input: set inputs.gaze.kind (hololens), "
+                "or point with the head (pointer: head) or not at all (pointer: none)"
             )
         return self
 

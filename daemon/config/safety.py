@@ -60,10 +60,13 @@ class ButtonsConfig(StrictModel):
     disarm: int | None = Field(None, ge=0, le=31, description="press to disarm (controlled stop)")
     stop: int | None = Field(None, ge=0, le=31, description="press to stop (controlled stop, latched)")
     reattach: int | None = Field(None, ge=0, le=31, description="press to re-attach the link")
+    attach: int | None = Field(None, ge=0, le=31, description="press to attach the link (control.attach)")
+    detach: int | None = Field(None, ge=0, le=31, description="press to detach the link: the arm holds still")
 
     @model_validator(mode="after")
     def _distinct(self) -> ButtonsConfig:
-        used = [b for b in (self.arm, self.disarm, self.stop, self.reattach) if b is not None]
+        buttons = (self.arm, self.disarm, self.stop, self.reattach, self.attach, self.detach)
+        used = [b for b in buttons if b is not None]
         if len(used) != len(set(used)):
             raise ValueError(f"each button may have one command; {used} repeats one")
         return self

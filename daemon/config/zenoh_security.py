@@ -28,7 +28,7 @@ class ZenohAccessControlConfig(StrictModel):
 
     enabled: bool = Field(False, description="filter every message of every remote peer (default deny)")
     may_command: tuple[str, ...] = Field(
-        (), description="may query <prefix>/cmd/** (arm, disarm, stop, reattach, mode)"
+        (), description="may query <prefix>/cmd/** (arm, disarm, stop, reattach, mode, attach, detach)"
     )
     may_stop: tuple[str, ...] = Field((), description="may query <prefix>/cmd/stop and cmd/disarm only")
     may_publish_pose: tuple[str, ...] = Field((), description="may put <prefix>/headset/** (pose, alive)")

@@ -38,6 +38,7 @@ SEND_TOPIC = "bodylink/robot/send"
 STOP_TOPIC = "bodylink/robot/stop"
 COMMANDS_TOPIC = "bodylink/commands"
 REPORTS_TOPIC = "bodylink/reports"
+GAZE_TOPIC = "bodylink/input/gaze"
 
 Number = float | str
 """A float, or ``"NaN"`` / ``"Infinity"`` / ``"-Infinity"`` for a non-finite one."""
@@ -88,12 +89,32 @@ class JoystickSampleRecord(_Record):
     deflection: list[Number] = Field(description="translation deflection per device axis [-1..1]")
     buttons: list[bool] = Field(description="pressed state of each button, device order")
     receive_time_s: Number = Field(description="daemon time of the report [s]")
+    rotation_deflection: list[Number] | None = Field(
+        None,
+        description="rotation deflection about each device axis [-1..1]; absent: all +0.0 (no rotation, "
+        "or a recording made before rotations were read)",
+    )
 
 
 class JoystickInputMessage(_SourceInput):
     """What the joystick handed out this tick (held until the next message)."""
 
     sample: JoystickSampleRecord | None = Field(description="latest(): null before the first report")
+
+
+class GazeSampleRecord(_Record):
+    """A gaze ray as the source delivered it (``adapters.base.GazeSample``)."""
+
+    origin_in_world: list[Number] = Field(description="where the ray starts, in W [m]")
+    direction_in_world: list[Number] = Field(description="where it points, in W (unit)")
+    receive_time_s: Number = Field(description="daemon time of receipt [s]")
+    device_time_s: Number | None = Field(description="the sender's own stamp [s]")
+
+
+class GazeInputMessage(_SourceInput):
+    """What the gaze source handed out this tick (held until the next message; inputs.gaze only)."""
+
+    sample: GazeSampleRecord | None = Field(description="latest(): null before the first ray")
 
 
 class JointFeedbackRecord(_Record):
@@ -169,6 +190,7 @@ CHANNELS: tuple[tuple[str, type[BaseModel]], ...] = (
     (STOP_TOPIC, StopCallMessage),
     (COMMANDS_TOPIC, CommandMessage),
     (REPORTS_TOPIC, ReportMessage),
+    (GAZE_TOPIC, GazeInputMessage),
 )
 
 

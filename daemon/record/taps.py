@@ -14,6 +14,7 @@ short text; samples as they are (floats exact).
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -21,13 +22,14 @@ from typing import Any
 import numpy as np
 from pydantic_core import to_json
 
-from adapters.base import JointFeedback, JoystickSample, PoseSample
+from adapters.base import NO_ROTATION, GazeSample, JointFeedback, JoystickSample, PoseSample
 from daemon.commands.queue import CommandReply, CommandRequest, Report
 from daemon.record.channels import (
     BODY_TOPIC,
     CHANNELS,
     COMMANDS_TOPIC,
     FEEDBACK_TOPIC,
+    GAZE_TOPIC,
     JOYSTICK_TOPIC,
     REPORTS_TOPIC,
     SEND_TOPIC,
@@ -57,10 +59,32 @@ def pose_record(sample: PoseSample | None) -> dict[str, Any] | None:
 def joystick_record(sample: JoystickSample | None) -> dict[str, Any] | None:
     if sample is None:
         return None
-    return {
+    record = {
         "deflection": numbers(sample.deflection),
         "buttons": [bool(b) for b in sample.buttons],
         "receive_time_s": number(sample.receive_time_s),
+    }
+    rotation = sample.rotation_deflection
+    if rotation is not NO_ROTATION and not _all_positive_zero(rotation):
+        # Absent means +0.0 on every axis: a translation-only sample is recorded as before.
+        record["rotation_deflection"] = numbers(rotation)
+    return record
+
+
+def _all_positive_zero(values: Any) -> bool:
+    """Every value is +0.0 exactly (not -0.0, not NaN): what an absent rotation replays as."""
+    return all(value == 0.0 and math.copysign(1.0, value) > 0.0 for value in np.asarray(values).tolist())
+
+
+def gaze_record(sample: GazeSample | None) -> dict[str, Any] | None:
+    if sample is None:
+        return None
+    device_time_s = sample.device_time_s
+    return {
+        "origin_in_world": numbers(sample.origin_in_world),
+        "direction_in_world": numbers(sample.direction_in_world),
+        "receive_time_s": number(sample.receive_time_s),
+        "device_time_s": None if device_time_s is None else number(device_time_s),
     }
 
 
@@ -122,6 +146,7 @@ class TickTape:
         }
         self.body = _SourceReads()
         self.joystick = _SourceReads()
+        self.gaze: _SourceReads | None = None  # with a gaze source only (inputs.gaze): tapped_gaze
         self._feedback: dict[str, Any] | None = None
         self._feedback_error: str | None = None
         self._send_error: str | None = None
@@ -181,6 +206,8 @@ class TickTape:
             recorder.write(write[BODY_TOPIC], encode(self.body.document(tick, t_s)), t_s)
         if self.joystick.changed():
             recorder.write(write[JOYSTICK_TOPIC], encode(self.joystick.document(tick, t_s)), t_s)
+        if self.gaze is not None and self.gaze.changed():
+            recorder.write(write[GAZE_TOPIC], encode(self.gaze.document(tick, t_s)), t_s)
         feedback = {**head, "feedback": self._feedback, "error": self._feedback_error}
         recorder.write(write[FEEDBACK_TOPIC], encode(feedback), t_s)
         if self._send_error is not None:
@@ -273,6 +300,12 @@ def tapped_body(body: Any, tape: TickTape) -> TappedSource:
 def tapped_joystick(joystick: Any, tape: TickTape) -> TappedSource:
     """The joystick, tapped."""
     return TappedSource(joystick, tape, tape.joystick, joystick_record)
+
+
+def tapped_gaze(gaze: Any, tape: TickTape) -> TappedSource:
+    """The gaze source, tapped (from now on the tape writes the gaze channel)."""
+    tape.gaze = _SourceReads()
+    return TappedSource(gaze, tape, tape.gaze, gaze_record)
 
 
 class TappedRobot(_Tap):

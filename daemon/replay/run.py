@@ -144,7 +144,7 @@ def replay(
     clock = SimulatedClock(float(tape.run["t"]))
 
     def create_adapter(slot: str, slot_config: Any, context: registry.AdapterContext) -> Any:
-        if slot in ("body", "joystick"):
+        if slot in ("body", "joystick", "gaze"):
             return ReplaySource(cursor, slot)
         if robot == "recorded":
             return ReplayRobot(cursor)

@@ -38,7 +38,7 @@ class ReplaySource:
 
     Args:
         cursor: the tick being replayed.
-        slot: ``body`` or ``joystick``.
+        slot: ``body``, ``joystick`` or ``gaze``.
     """
 
     def __init__(self, cursor: Cursor, slot: str) -> None:
@@ -47,6 +47,8 @@ class ReplaySource:
 
     def _reading(self) -> SourceReading:
         reads = self._cursor.current()
+        if self._slot == "gaze":
+            return reads.gaze
         return reads.body if self._slot == "body" else reads.joystick
 
     def open(self) -> None:

@@ -18,13 +18,14 @@ import numpy as np
 import pydantic_core
 from mcap.records import Channel, Message
 
-from adapters.base import JointFeedback, JoystickSample, PoseSample
+from adapters.base import NO_ROTATION, GazeSample, JointFeedback, JoystickSample, PoseSample
 from common.errors import BodylinkError
 from daemon.commands.queue import Report
 from daemon.record.channels import (
     BODY_TOPIC,
     COMMANDS_TOPIC,
     FEEDBACK_TOPIC,
+    GAZE_TOPIC,
     JOYSTICK_TOPIC,
     REPORTS_TOPIC,
     RUN_TOPIC,
@@ -37,6 +38,7 @@ from daemon.record.writer import STATE_TOPIC
 
 _INPUT_TOPICS = (
     BODY_TOPIC,
+    GAZE_TOPIC,
     JOYSTICK_TOPIC,
     FEEDBACK_TOPIC,
     SEND_TOPIC,
@@ -68,6 +70,7 @@ class TickReads:
         tick: the tick's index in the recorded run.
         t_s: its daemon time [s].
         body / joystick: what the sources handed out (held from earlier ticks).
+        gaze: what the gaze source handed out (``inputs.gaze``; nothing in a run without one).
         feedback: the robot's reading, None when the read raised ``feedback_error``.
         send_error: the robot adapter's refusal of this tick's command, None if it took it.
         commands: ``(name, argument, origin)`` of the queued commands executed (not the buttons').
@@ -86,6 +89,7 @@ class TickReads:
     commands: list[tuple[str, str | None, str]] = field(default_factory=list)
     reports: list[Report] = field(default_factory=list)
     stops: list[float] = field(default_factory=list)
+    gaze: SourceReading = field(default_factory=lambda: SourceReading(None, None, 0, None))
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,18 @@ def _array(values: list[Any]) -> np.ndarray:
     return np.array([to_float(v) for v in values], dtype=np.float64)
 
 
+def _gaze(record: dict[str, Any] | None) -> GazeSample | None:
+    if record is None:
+        return None
+    device_time = record["device_time_s"]
+    return GazeSample(
+        _array(record["origin_in_world"]),
+        _array(record["direction_in_world"]),
+        to_float(record["receive_time_s"]),
+        None if device_time is None else to_float(device_time),
+    )
+
+
 def _pose(record: dict[str, Any] | None) -> PoseSample | None:
     if record is None:
         return None
@@ -127,10 +143,12 @@ def _pose(record: dict[str, Any] | None) -> PoseSample | None:
 def _joystick(record: dict[str, Any] | None) -> JoystickSample | None:
     if record is None:
         return None
+    rotation = record.get("rotation_deflection")  # absent: none (and every recording before them)
     return JoystickSample(
         _array(record["deflection"]),
         tuple(bool(b) for b in record["buttons"]),
         to_float(record["receive_time_s"]),
+        NO_ROTATION if rotation is None else _array(rotation),
     )
 
 
@@ -164,6 +182,7 @@ class _Collector:
         self.commands_sent: dict[int, tuple[float, ...]] = {}
         self._body = _NOTHING
         self._joystick = _NOTHING
+        self._gaze = _NOTHING
         self._pending: dict[int, TickReads] = {}
 
     def __call__(self, record: Any) -> None:
@@ -185,12 +204,15 @@ class _Collector:
             self._body = _reading(message, _pose)
         elif topic == JOYSTICK_TOPIC:
             self._joystick = _reading(message, _joystick)
+        elif topic == GAZE_TOPIC:
+            self._gaze = _reading(message, _gaze)
         elif topic == FEEDBACK_TOPIC:
             # Within a tick the body and joystick come first, then the feedback: the tick is whole.
             reads = TickReads(
                 tick, to_float(message["t"]), self._body, self._joystick, _feedback(message["feedback"]),
                 message["error"],
             )  # fmt: skip
+            reads.gaze = self._gaze
             self.ticks.append(reads)
             self._pending = {tick: reads}
         elif tick in self._pending:

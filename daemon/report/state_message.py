@@ -10,16 +10,22 @@ import numpy as np
 from pydantic import BaseModel
 
 from common.reasons import LimitReason, with_detail
+from common.rotations import matrix_to_quat
 from common.vocabulary import ControlMode, Status
+from daemon.config.attach import Pointer
 from daemon.control.keep_out_view import KeepOutView
+from daemon.control.orientation import OrientationView
 from daemon.control.virtual_link import BubbleState, LinkOutput
+from daemon.decide.attach import GestureView
 from daemon.sense.input_frame import InputFrame
 from protocol.state import (
     SCHEMA_VERSION,
     ArmPointMessage,
+    AttachMessage,
     BoxMessage,
     BubbleMessage,
     KeepOutMessage,
+    OrientationMessage,
     PoseMessage,
     SourceMessage,
     SourcesMessage,
@@ -163,6 +169,8 @@ def build_state(
     target: TargetMessage | None,
     keep_out: KeepOutView | None = None,
     keep_out_tally: KeepOutTally | None = None,
+    attach: AttachMessage | None = None,
+    orientation: OrientationView | None = None,
 ) -> StateMessage:
     """The state message of one tick (every number was checked finite upstream; ``keep_out``: the QP
     servo's boxes and arm points, None with the pseudo-inverse, with ``keep_out_tally``'s counts)."""
@@ -205,7 +213,34 @@ def build_state(
         joint_velocity_command=sent,
         target=target,
         bubble=None if link_output.bubble is None else _bubble(link_output.bubble),
+        orientation=None if orientation is None else _orientation(orientation, reasons),
+        attach=attach,
         keep_out=None if keep_out is None else _keep_out(keep_out, reasons, keep_out_tally or KeepOutTally()),
+    )
+
+
+def attach_message(attached: bool, pointer: Pointer, gesture: GestureView) -> AttachMessage:
+    """The state's ``attach`` field: the link's attachment and this tick's gesture."""
+    angle = gesture.angle_rad
+    return construct(
+        AttachMessage,
+        attached=attached,
+        pointer=pointer,
+        on_effector=gesture.on_effector,
+        progress=gesture.progress,
+        angle_deg=None if angle is None else math.degrees(angle),
+    )
+
+
+def _orientation(view: OrientationView, reasons: list[str]) -> OrientationMessage:
+    quat = _shown(matrix_to_quat(view.desired_rotation_in_world), reasons, "desired_quat_xyzw")
+    omega = _shown3(view.angular_velocity_in_world, reasons, "angular_velocity_in_world")
+    return construct(
+        OrientationMessage,
+        source=view.source,
+        desired_quat_xyzw=quat,
+        angular_velocity_in_world=omega,
+        lead_limited=view.lead_limited,
     )
 
 

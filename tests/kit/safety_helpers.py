@@ -47,6 +47,7 @@ from daemon.sense.input_guard import (
     JoystickGuardResult,
     JoystickState,
 )
+from daemon.sense.pointer import PointerReader
 from protocol.state import StateMessage
 
 from .robot_tap import RobotTap
@@ -328,7 +329,11 @@ RecordingRobot = RobotTap
 
 
 def scripted_pipeline(
-    config: Config, inputs: InputReader, lag_s: float = 0.0, latency_s: float = 0.0
+    config: Config,
+    inputs: InputReader,
+    lag_s: float = 0.0,
+    latency_s: float = 0.0,
+    pointer: PointerReader | None = None,
 ) -> tuple[ControlPipeline, RobotTap]:
     """A pipeline on ``inputs`` without a trial, driving a recorded fake robot.
 
@@ -336,10 +341,11 @@ def scripted_pipeline(
         config: the configuration (see :func:`mode_config`).
         inputs: the input seam (a :class:`ScriptedInputs` or a LiveInputs).
         lag_s / latency_s: the fake robot's velocity lag and command latency [s].
+        pointer: the attach gesture's pointer (a gaze pointer with its source); the configured one if None.
     """
     model = RobotModel(config.robot.model)
     recorder = RobotTap(FakeRobot(robot_description(config, model), lag_s=lag_s, latency_s=latency_s))
-    return ControlPipeline(config, model, inputs, recorder), recorder
+    return ControlPipeline(config, model, inputs, recorder, pointer=pointer), recorder
 
 
 def control_law(config: Config, model: RobotModel | None) -> LinkController:
