@@ -99,6 +99,9 @@ def _parser() -> argparse.ArgumentParser:
     from apps.commands.cli import add_parsers
 
     add_calibrate_parser(commands)
+    from apps.range_calibrate import add_parser as add_range_calibrate_parser
+
+    add_range_calibrate_parser(commands)
     add_parsers(commands)
     from apps.analysis.cli import add_parsers as add_analysis_parsers
     from apps.campaign.cli import add_parsers as add_campaign_parsers
@@ -326,6 +329,10 @@ def main(argv: list[str] | None = None, restore_signals: bool = True) -> int:
         return _bridge(config, args)
     if args.command == "schema":
         return _schema(config, args.out)
+    if args.command == "range-calibrate":
+        from apps.range_calibrate import run as run_range_calibrate
+
+        return run_range_calibrate(config, args)
     if args.command == "calibrate":
         from apps.calibrate import run as run_calibrate
 

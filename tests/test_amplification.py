@@ -135,3 +135,28 @@ def test_bubble_mode_amplifies_the_posture_inside_the_zone_and_the_excess_past_i
         after = link.step(past, np.zeros(3), DT_S).desired_position_in_world
         moved.append(np.linalg.norm(after - held))
     assert moved[0] == pytest.approx(3.0 * moved[1], rel=0.02), "k times the lead, k times the speed"
+
+
+def test_about_a_pivot_a_turn_is_amplified_as_a_turn_and_never_as_a_lean() -> None:
+    """A body turning about a pivot 0.35 m below its frame (a thorax's lower back) moves its frame too;
+    with the pivot configured, that motion is part of the turn: the tip swings k_r times the turn about
+    the pivot, whatever the translation gain, and a step of the pivot moves it k_t times."""
+    pivot = np.array([0.0, 0.0, -0.35])
+    start = _body(np.zeros(3))
+    pivot_in_world = start.position + start.rotation @ pivot
+
+    def about_pivot(turn: np.ndarray, step: np.ndarray) -> RigidPose:
+        rotation = start.rotation @ axis_angle_to_matrix(turn)
+        return RigidPose(pivot_in_world + step - rotation @ pivot, rotation)
+
+    parameters = ModeParameters(rotation_gain=2.0, translation_gain=9.0, pivot_in_body=(0.0, 0.0, -0.35))
+    link = VirtualLink("body", START_POINT, parameters)
+    link.step(start, np.zeros(3), DT_S)
+    tilt = np.array([0.0, -0.05, 0.0])
+    tip = link.step(about_pivot(tilt, np.zeros(3)), np.zeros(3), DT_S).desired_position_in_world
+    lever = start.rotation.T @ (START_POINT - pivot_in_world)
+    expected = pivot_in_world + start.rotation @ axis_angle_to_matrix(2.0 * tilt) @ lever
+    assert_allclose(tip, expected, atol=1e-12)
+    step = np.array([-0.01, 0.0, 0.0])
+    stepped = link.step(about_pivot(tilt, step), np.zeros(3), DT_S).desired_position_in_world
+    assert_allclose(stepped - tip, 9.0 * step, atol=1e-12)

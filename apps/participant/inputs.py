@@ -64,6 +64,7 @@ def _operator(context: AdapterContext) -> SimulatedOperator:
             traits_of(config.simulated_operator),  # a campaign's participant; the defaults otherwise
             config.control.mixing,
             config.control.bubble,
+            config.control.amplification,
         )
         observe_state(operator.observe)
         return operator

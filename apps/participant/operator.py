@@ -19,6 +19,11 @@ link, target), with a visuomotor delay. What it does:
   speed it wants (the rate times the lead it computes from its own posture, the link it sees and its
   posture when the link was attached), never asking for more than :data:`BUBBLE_TIP_SPEED_M_S`, and
   comes back to the border as the tip nears the target;
+- **with an amplification** (``control.amplification``, which it has been told, as a person learns the
+  gain within the familiarisation): it plans with its body's effect on the tip scaled as the daemon
+  scales it, the swing about the configured pivot in its tip Jacobian times the rotation gain and the
+  pivot's own displacement times the translation gain (at its real posture: an approximation that the
+  closed loop corrects), and in bubble mode computes the lead from its amplified postures;
 - always sways a little while standing;
 - asks to arm the daemon shortly after the session starts (``arm_after_s``), through the same
   command queue as a button or the command line, and again every 0.5 s until armed once; after a
@@ -53,7 +58,7 @@ from adapters.joystick_mapping import JoystickMappingConfig, axes_matrix
 from adapters.loopback.config import SimulatedOperatorConfig
 from apps.participant.thorax import Floats3, Floats4, Stance, Sway, ThoraxKinematics
 from apps.participant.traits import DEFAULT_TRAITS, ParticipantTraits, trial_rank
-from daemon.config.models import BubbleConfig, MixingConfig
+from daemon.config.models import AmplificationConfig, BubbleConfig, MixingConfig
 from protocol.session import SessionMessage
 from protocol.state import StateMessage
 
@@ -117,6 +122,7 @@ class SimulatedOperator:
         traits: the dual-mode preference and the learning across trials (defaults: neither).
         mixing: ``control.mixing``, the axes of mixed mode (the daemon's; None: its defaults).
         bubble: ``control.bubble``, the zone and rate of bubble mode (the daemon's; None: its defaults).
+        amplification: ``control.amplification``, the gains on its motion (the daemon's; None: 1 and 1).
     """
 
     def __init__(
@@ -127,8 +133,12 @@ class SimulatedOperator:
         traits: ParticipantTraits = DEFAULT_TRAITS,
         mixing: MixingConfig | None = None,
         bubble: BubbleConfig | None = None,
+        amplification: AmplificationConfig | None = None,
     ) -> None:
         self.config = config
+        gains = amplification or AmplificationConfig()
+        self._rotation_gain, self._translation_gain = gains.rotation_gain, gains.translation_gain
+        self._pivot: Floats3 = gains.pivot_in_body_m
         self.traits = traits
         self._bubble = bubble or BubbleConfig()
         # Its marker's pose (sway included) when the daemon attached the link: the bubble's centre.
@@ -431,12 +441,31 @@ class SimulatedOperator:
         offset = (position[0] - position0[0], position[1] - position0[1], position[2] - position0[2])
         distance = math.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
         inside = 1.0 if distance <= self._bubble.zone_m else self._bubble.zone_m / distance
-        held_position = tuple(p0 + o * inside for p0, o in zip(position0, offset, strict=True))
+        held_position: Floats3 = tuple(p0 + o * inside for p0, o in zip(position0, offset, strict=True))  # type: ignore[assignment]
+        if self._rotation_gain != 1.0 or self._translation_gain != 1.0:
+            # The daemon's zone is on its own posture; the gains scale the posture and its excess.
+            position, quat = self._amplified(centre, position, quat)
+            held_position, held_quat = self._amplified(centre, held_position, held_quat)
         rigid_tip = _quat_rotate(quat, link_in_body)
         held_tip = _quat_rotate(held_quat, link_in_body)
         rate = self._bubble.rate_per_s
         lead = tuple(rigid_tip[k] + position[k] - held_tip[k] - held_position[k] for k in range(3))
         return wanted[0] - rate * lead[0], wanted[1] - rate * lead[1], wanted[2] - rate * lead[2]
+
+    def _amplified(
+        self, centre: tuple[Floats3, Floats4], position: Floats3, quat: Floats4
+    ) -> tuple[Floats3, Floats4]:
+        """A marker pose with its motion since the attach amplified as the daemon does it
+        (:func:`daemon.control.equations.amplified_body_pose`, about the configured pivot)."""
+        (position0, quat0), pivot = centre, self._pivot
+        amplified = _quat_amplified(quat0, quat, self._rotation_gain)
+        lever0, lever, lever_a = (_quat_rotate(q, pivot) for q in (quat0, quat, amplified))
+        k_t = self._translation_gain
+        moved = tuple(
+            position0[k] + lever0[k] + k_t * (position[k] + lever[k] - position0[k] - lever0[k]) - lever_a[k]
+            for k in range(3)
+        )
+        return moved, amplified  # type: ignore[return-value]
 
     def _split_by_axes(self, error: Floats3) -> tuple[Floats3, Floats3]:
         """Mixed mode: the error [m] on the body's axes and the rest, on the joystick's (in W)."""
@@ -474,6 +503,16 @@ class SimulatedOperator:
         """
         yaw, pitch, roll, _ = self._posture
         rows = thorax.tip_jacobian(yaw, pitch, roll, link_in_body)
+        if self._rotation_gain != 1.0 or self._translation_gain != 1.0:
+            # The link's swing about the configured pivot c (J(l) - J(c)) times the rotation gain, the
+            # pivot's own motion J(c) times the translation gain: how the daemon's amplification scales
+            # what its posture does to the tip.
+            k_r, k_t = self._rotation_gain, self._translation_gain
+            marker_rows = thorax.tip_jacobian(yaw, pitch, roll, self._pivot)
+            rows = tuple(  # type: ignore[assignment]
+                tuple(k_r * (a - b) + k_t * b for a, b in zip(row, marker, strict=True))
+                for row, marker in zip(rows, marker_rows, strict=True)
+            )
         (j00, j01, j02, j03), (j10, j11, j12, j13), (j20, j21, j22, j23) = rows
         w, d = step_weight, DLS_DAMPING
         # The Gram matrix J W J^T + d I (symmetric: six entries).
@@ -529,6 +568,20 @@ def _quat_toward(start: Floats4, now: Floats4, zone_rad: float) -> Floats4:
         return now
     s, c = math.sin(0.5 * zone_rad) / sin_half, math.cos(0.5 * zone_rad)
     return _quat_multiply(start, (x * s, y * s, z * s, c))
+
+
+def _quat_amplified(start: Floats4, now: Floats4, gain: float) -> Floats4:
+    """``start * Exp(gain Log(start^-1 now))``: the turn since ``start`` scaled by ``gain`` (the daemon's
+    :func:`daemon.control.equations.amplify_rotation`, on quaternions)."""
+    x, y, z, w = _quat_multiply((-start[0], -start[1], -start[2], start[3]), now)
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    sin_half = math.sqrt(x * x + y * y + z * z)
+    if sin_half < 1e-12:
+        return start
+    half = gain * math.atan2(sin_half, w)
+    s = math.sin(half) / sin_half
+    return _quat_multiply(start, (x * s, y * s, z * s, math.cos(half)))
 
 
 def _floats3(values: np.ndarray) -> Floats3:

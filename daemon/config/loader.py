@@ -18,6 +18,7 @@ from pydantic import BaseModel, ValidationError
 
 from daemon.config.calibration import expand_calibrations
 from daemon.config.models import Config
+from daemon.config.range_file import expand_range_fit
 from daemon.config.strict_yaml import ConfigError as ConfigError
 from daemon.config.strict_yaml import read_yaml
 
@@ -195,10 +196,11 @@ def load_config(path: str | Path | None) -> Config:
 
     Relative file paths inside (Zenoh secrets, TLS files, the recording, calibration files) are taken
     relative to the config file's folder. A registration given as ``{calibration: FILE}`` is that
-    file's transform (:func:`daemon.config.calibration.expand_calibrations`).
+    file's transform (:func:`daemon.config.calibration.expand_calibrations`), and ``control.range_fit:
+    FILE`` sets the gains fitted to a participant's range (:func:`daemon.config.range_file.expand_range_fit`).
     """
     if path is None:
         return Config()
     source, folder = str(path), Path(path).parent
-    data = expand_calibrations(read_yaml(path), folder, source)
+    data = expand_range_fit(expand_calibrations(read_yaml(path), folder, source), folder, source)
     return _resolve_files(parse_config(data, source), folder)

@@ -17,6 +17,7 @@ import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 import yaml
 from pydantic import AwareDatetime, Field, ValidationError, model_validator
 
@@ -39,10 +40,15 @@ class RangeExtents(StrictModel):
     roll_rad: Extent = Field(
         description="tilt about the body's forward axis, positive down on the right [rad]"
     )
-    lean_m: Extent = Field(description="displacement along the body's forward axis while leaning [m]")
+    lean_m: Extent = Field(
+        description="the pivot's displacement along the body's forward axis while leaning [m]"
+    )
+    pivot_in_body_m: tuple[FiniteFloat, FiniteFloat, FiniteFloat] = Field(
+        description="the point the body turned about, in the body frame [m]"
+    )
 
     def motion(self) -> RangeOfMotion:
-        return RangeOfMotion(self.yaw_rad, self.pitch_rad, self.roll_rad, self.lean_m)
+        return RangeOfMotion(self.yaw_rad, self.pitch_rad, self.roll_rad, self.lean_m, self.pivot_in_body_m)
 
 
 class RangeFitSettings(StrictModel):
@@ -60,6 +66,7 @@ class RangeDerived(StrictModel):
 
     rotation_gain: float = Field(description="control.amplification.rotation_gain")
     translation_gain: float = Field(description="control.amplification.translation_gain")
+    pivot_in_body_m: tuple[float, float, float] = Field(description="control.amplification.pivot_in_body_m")
     bubble_zone_deg: float = Field(description="control.bubble.zone_deg [deg]")
     bubble_zone_m: float = Field(description="control.bubble.zone_m [m]")
     bubble_rate_per_s: float = Field(description="control.bubble.rate_per_s [1/s]")
@@ -88,11 +95,19 @@ class RangeFitFile(StrictModel):
         except RangeFitError as error:
             raise ValueError(f"range and fit give no gains: {error}") from None
         expected = derived_of(
-            gains.rotation_gain, gains.translation_gain, gains.zone_rad, gains.zone_m, gains.rate_per_s
+            gains.rotation_gain,
+            gains.translation_gain,
+            self.range.pivot_in_body_m,
+            gains.zone_rad,
+            gains.zone_m,
+            gains.rate_per_s,
         )
         for name, value in expected.model_dump().items():
             stored = getattr(self.derived, name)
-            if not math.isclose(stored, value, rel_tol=DERIVED_TOLERANCE, abs_tol=0.0):
+            if not all(
+                math.isclose(a, b, rel_tol=DERIVED_TOLERANCE, abs_tol=0.0)
+                for a, b in zip(np.atleast_1d(stored), np.atleast_1d(value), strict=True)
+            ):
                 raise ValueError(
                     f"derived.{name} {stored!r} is not what range and fit give ({value!r}): "
                     "the file was edited"
@@ -107,12 +122,18 @@ class AppliedRangeFit(RangeFitFile):
 
 
 def derived_of(
-    rotation_gain: float, translation_gain: float, zone_rad: float, zone_m: float, rate_per_s: float
+    rotation_gain: float,
+    translation_gain: float,
+    pivot_in_body_m: tuple[float, float, float],
+    zone_rad: float,
+    zone_m: float,
+    rate_per_s: float,
 ) -> RangeDerived:
     """The file's ``derived`` section of fitted gains (the zone in degrees, as the config takes it)."""
     return RangeDerived(
         rotation_gain=rotation_gain,
         translation_gain=translation_gain,
+        pivot_in_body_m=pivot_in_body_m,
         bubble_zone_deg=math.degrees(zone_rad),
         bubble_zone_m=zone_m,
         bubble_rate_per_s=rate_per_s,
@@ -203,6 +224,7 @@ def expand_range_fit(data: Any, folder: Path, source: str) -> Any:
     control["amplification"] = {
         "rotation_gain": derived.rotation_gain,
         "translation_gain": derived.translation_gain,
+        "pivot_in_body_m": list(derived.pivot_in_body_m),
     }
     fitted_bubble = {
         "zone_deg": derived.bubble_zone_deg,

@@ -176,30 +176,34 @@ def amplified_body_pose(
     position_body_in_world: Vec3,
     rotation_gain: float,
     translation_gain: float,
+    pivot_in_body: Vec3 | None = None,
 ) -> tuple[Mat3, Vec3]:
     """The pose the link is carried by when the body's motion since t0 is amplified
     (``control.amplification``, fitted to the user's range of motion).
 
-    ``R_a = R0 Exp(k_r log(R0^T R(t)))`` and ``p_a = p0 + k_t (p(t) - p0)``; the paper's equations
-    (Eqs. 4-6, the bubble's) then run on (R_a, p_a) as on the body's own pose. At t0 it is the body's
-    pose exactly, so attaching the link never jumps. A gain of 1 takes the body's pose itself: the
-    paper's body mode, bit for bit.
+    ``R_a = R0 Exp(k_r log(R0^T R(t)))``; the body's pivot ``c`` (the point it turns about, in its
+    frame: a thorax's lower back, a head's neck; 0: the body frame's origin) at ``q = p + R c`` moves
+    ``k_t`` times as far as it did since t0, ``q_a = q0 + k_t (q - q0)``, and the link swings about it:
+    ``p_a = q_a - R_a c``, so the tip is ``q_a + R_a (l - c)``. The translation that comes with a turn
+    about the pivot is then part of the turn, not amplified as a lean. The paper's equations (Eqs.
+    4-6, the bubble's) run on (R_a, p_a) as on the body's own pose. At t0 it is the body's pose (to
+    rounding with a pivot, exactly without), so attaching the link never jumps. Gains of 1 take the
+    body's pose itself: the paper's body mode, bit for bit.
 
     Returns:
         R_a (maps body coordinates to W), p_a [m].
     """
+    if rotation_gain == 1.0 and translation_gain == 1.0:
+        return rotation_body_in_world, position_body_in_world
     rotation = (
         rotation_body_in_world
         if rotation_gain == 1.0
         else amplify_rotation(rotation_start_body_in_world, rotation_body_in_world, rotation_gain)
     )
-    position = (
-        position_body_in_world
-        if translation_gain == 1.0
-        else np.asarray(
-            position_start_body_in_world
-            + translation_gain * (position_body_in_world - position_start_body_in_world),
-            dtype=np.float64,
-        )
-    )
-    return rotation, position
+    if pivot_in_body is None or not pivot_in_body.any():
+        moved = position_body_in_world - position_start_body_in_world
+        return rotation, np.asarray(position_start_body_in_world + translation_gain * moved, dtype=np.float64)
+    pivot_start = position_start_body_in_world + rotation_start_body_in_world @ pivot_in_body
+    pivot_moved = position_body_in_world + rotation_body_in_world @ pivot_in_body - pivot_start
+    position = pivot_start + translation_gain * pivot_moved - rotation @ pivot_in_body
+    return rotation, np.asarray(position, dtype=np.float64)

@@ -8,9 +8,12 @@ tilts and leans as far as is comfortable. From them:
   ``phi_z`` is the yaw (a turn, positive to the left), ``phi_y`` the pitch (a tilt, positive forward
   and down) and ``phi_x`` the roll (a sideways tilt, positive down on the right); each extent is
   the most negative and the most positive value seen. The lean is the displacement along the
-  neutral forward axis ``(R_n^T (p - p_n))_x``, taken in the lean segments only: a thorax tilting
-  forward about the lower back moves the marker forward too, but that motion comes with the tilt
-  and cannot place the tip in depth on its own.
+  neutral forward axis, taken in the lean segments only, of the body's pivot: the point it turns
+  about (a thorax's lower back, a head's neck), found from the turn, tilt and roll segments as the
+  point of the body frame that stays put, ``(R_i - R_n) c = -(p_i - p_n)`` in least squares. A thorax
+  tilting forward moves its marker forward too, but that motion comes with the tilt; the
+  amplification swings the link about the same pivot (:func:`daemon.control.equations.
+  amplified_body_pose`), so the tilt's own translation is never amplified as a lean.
 - :func:`fit_gains`: the amplification, the bubble's zone and its rate. The task sphere (radius r,
   around the start point, a link's length L from the body) spans ``atan(r / L)`` of turn as seen
   from the body; lateral targets need it of yaw, vertical ones of pitch, so the rotation gain makes
@@ -40,6 +43,18 @@ MAX_TRANSLATION_GAIN = 20.0
 MIN_GAIN = 0.1
 SEGMENTS = ("turn", "tilt", "roll", "lean")
 """What the user is asked to do in each part of the sweep (a segment's samples are labelled with it)."""
+SWEEP: tuple[tuple[str, int, str], ...] = (
+    ("turn", 1, "turn to the left"),
+    ("turn", -1, "turn to the right"),
+    ("tilt", 1, "tilt forward"),
+    ("tilt", -1, "tilt back"),
+    ("roll", 1, "tilt to the right"),
+    ("roll", -1, "tilt to the left"),
+    ("lean", 1, "lean forward, without turning or tilting"),
+    ("lean", -1, "lean back, without turning or tilting"),
+)
+"""The sweep, in order: (segment, sign along the segment's axis, what the user is asked). Each
+direction: move as far as is comfortable, hold, and come back to neutral."""
 
 
 class RangeFitError(ValueError):
@@ -54,13 +69,15 @@ class RangeOfMotion:
         yaw_rad: the turn about the body's up axis (positive: to the left) [rad].
         pitch_rad: the tilt about the body's left axis (positive: forward, down) [rad].
         roll_rad: the tilt about the body's forward axis (positive: down on the right) [rad].
-        lean_m: the displacement along the body's forward axis in the lean segments [m].
+        lean_m: the pivot's displacement along the body's forward axis in the lean segments [m].
+        pivot_in_body_m: the pivot in the body frame [m].
     """
 
     yaw_rad: tuple[float, float]
     pitch_rad: tuple[float, float]
     roll_rad: tuple[float, float]
     lean_m: tuple[float, float]
+    pivot_in_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def extent(self, name: str) -> float:
         """The symmetric extent of ``yaw_rad``, ``pitch_rad``, ``roll_rad`` or ``lean_m``: the smaller
@@ -121,22 +138,51 @@ def range_of_motion(
     Raises:
         RangeFitError: an unknown segment, or no sample at all.
     """
-    turns, leans = [], []
+    turns, rows, offsets, lean_poses = [], [], [], []
     for segment, rotation, position in samples:
         if segment not in SEGMENTS:
             raise RangeFitError(f"segment {segment!r} is not one of {', '.join(SEGMENTS)}")
         turns.append(matrix_to_axis_angle(rotation_neutral_in_world.T @ rotation))
         if segment == "lean":
-            leans.append(float((rotation_neutral_in_world.T @ (position - position_neutral_in_world))[0]))
+            lean_poses.append((rotation, position))
+        else:  # the pivot c stays put: (R - R_n) c = -(p - p_n)
+            rows.append(rotation - rotation_neutral_in_world)
+            offsets.append(position_neutral_in_world - position)
     if not turns:
         raise RangeFitError("the sweep recorded no body pose")
+    pivot = np.zeros(3)
+    if rows:
+        pivot = np.linalg.lstsq(np.vstack(rows), np.concatenate(offsets), rcond=None)[0]
+    pivot_neutral = position_neutral_in_world + rotation_neutral_in_world @ pivot
     phi = np.array(turns)
+    leans = [
+        float((rotation_neutral_in_world.T @ (position + rotation @ pivot - pivot_neutral))[0])
+        for rotation, position in lean_poses
+    ]
     lean = np.array(leans) if leans else np.zeros(1)
 
     def span(values: np.ndarray) -> tuple[float, float]:
         return float(min(values.min(), 0.0)), float(max(values.max(), 0.0))
 
-    return RangeOfMotion(span(phi[:, 2]), span(phi[:, 1]), span(phi[:, 0]), span(lean))
+    pivot_in_body = (float(pivot[0]), float(pivot[1]), float(pivot[2]))
+    return RangeOfMotion(span(phi[:, 2]), span(phi[:, 1]), span(phi[:, 0]), span(lean), pivot_in_body)
+
+
+def mean_pose(rotations: Iterable[Mat3], positions: Iterable[Vec3]) -> tuple[Mat3, Vec3]:
+    """The neutral pose of a still hold: the mean position and the rotation nearest the mean of the
+    rotation matrices (its polar factor, by SVD) [m].
+
+    Raises:
+        RangeFitError: no pose.
+    """
+    rotation_list, position_list = list(rotations), list(positions)
+    if not rotation_list:
+        raise RangeFitError("the hold at neutral recorded no body pose")
+    u, _, vt = np.linalg.svd(np.mean(rotation_list, axis=0))
+    rotation = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    return np.asarray(rotation, dtype=np.float64), np.asarray(
+        np.mean(position_list, axis=0), dtype=np.float64
+    )
 
 
 def needed_turn_rad(sphere_radius_m: float, link_length_m: float) -> float:

@@ -51,6 +51,8 @@ class ModeParameters:
         bubble_zone_m: ``bubble`` mode's neutral zone, the body's displacement since t0 [m].
         rotation_gain: the body's rotation since t0 is scaled by it (1: the paper's modes, bit for bit).
         translation_gain: the body's translation since t0 is scaled by it (1: the paper's).
+        pivot_in_body: the point the body turns about, in its frame [m] (the amplified turn swings the
+            link about it; its translation is the one scaled); zero: the body frame's origin.
     """
 
     from_body: tuple[bool, bool, bool] = DEPTH_FROM_JOYSTICK
@@ -59,6 +61,7 @@ class ModeParameters:
     bubble_zone_m: float = 0.03
     rotation_gain: float = 1.0
     translation_gain: float = 1.0
+    pivot_in_body: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,6 +121,7 @@ class VirtualLink:
     ) -> None:
         self._mode: ControlMode = mode
         self._parameters = parameters or ModeParameters()
+        self._pivot_in_body = np.array(self._parameters.pivot_in_body, dtype=np.float64)
         self._desired_position_in_world = np.array(start_position_in_world, dtype=np.float64)
         self._link_in_body = np.zeros(3)
         self._anchored = False
@@ -262,6 +266,7 @@ class VirtualLink:
             position,
             parameters.rotation_gain,
             parameters.translation_gain,
+            self._pivot_in_body,
         )
 
     def _bubble_step(self, rotation: np.ndarray, position: Vec3, dt_s: float) -> LinkOutput:
