@@ -62,8 +62,15 @@ class LinkController:
         self._servo_limits = servo_limits
         self.mode: ControlMode = control.mode
         bubble = control.bubble
+        amplification = control.amplification
         self._mode_parameters = ModeParameters(
-            control.mixing.from_body, bubble.zone_rad, bubble.rate_per_s, bubble.zone_m
+            control.mixing.from_body,
+            bubble.zone_rad,
+            bubble.rate_per_s,
+            bubble.zone_m,
+            amplification.rotation_gain,
+            amplification.translation_gain,
+            amplification.pivot_in_body_m,
         )
         self._link: VirtualLink | None = None
         self._desired_rotation_in_world: Mat3 | None = None
