@@ -13,6 +13,7 @@ from apps.analysis.metrics import (
     completion_time_s,
     control_distribution,
     kept_axes,
+    mixed_control_distribution,
     normalised_time,
     rotation_matrices,
     total_body_displacement,
@@ -117,6 +118,20 @@ def test_the_split_is_taken_in_the_body_frame_at_t0() -> None:
     b, j, total = control_distribution(q0, link, desired)
     assert_allclose(total, [0.12, 0.0, 0.0], atol=1e-12)
     assert_allclose([b[-1, 0], j[-1, 0]], [0.75, 0.25], atol=1e-12)
+
+
+def test_in_mixed_mode_the_joystick_share_is_its_travel_in_the_body_frame_at_t0() -> None:
+    # Facing W's +y (body X = W +y, body Y = W -x): the point moved 12 cm along W +y (depth) and 5 cm
+    # along W -x (the body's left); the joystick's travel was the 12 cm of depth, the body the rest.
+    q0 = _quat((0, 0, 1), math.pi / 2)
+    travel = np.array([[0.0, 0.0, 0.0], [0.0, 0.06, 0.0], [0.0, 0.12, 0.0]])
+    desired = np.array([[0.0, 0.0, 1.0], [-0.02, 0.06, 1.0], [-0.05, 0.12, 1.0]])
+    b, j, total = mixed_control_distribution(q0, travel, desired)
+    assert_allclose(total, [0.12, 0.05, 0.0], atol=1e-12)
+    assert_allclose(j[-1, :2], [1.0, 0.0], atol=1e-12)
+    assert_allclose(b[-1, :2], [0.0, 1.0], atol=1e-12)
+    assert_allclose([b[1, 1], j[1, 0]], [0.4, 0.5], atol=1e-12)
+    assert np.all(np.isnan(b[:, 2]))  # Z did not move: left out
 
 
 def test_the_2_cm_rule_leaves_out_exactly_the_axes_under_2_cm() -> None:

@@ -219,3 +219,54 @@ def test_every_control_mode_has_its_colour_in_the_figures() -> None:
     from common.vocabulary import MODES
 
     assert set(MODE_COLOURS) == set(MODES)
+
+
+def test_a_mixed_trial_with_a_missed_target_reads_its_joystick_travel_and_the_miss(tmp_path: Path) -> None:
+    """Mixed mode (beyond the paper): every state's applied joystick velocity, times its step, summed
+    from t0; a target missed at the session's time limit is counted with its time shown, and a trial
+    whose every target was missed still counts."""
+    folder = tmp_path / "P08"
+    folder.mkdir()
+    rec = _Recording(folder / "run-001.mcap")
+    rec.event("session", "start: participant P08, 2 trials, 0 complete, recording run-001.mcap")
+    rec.event("trial", "start 0 Mixed 1 (mixed), trial 1/2, attempt 1")
+    rec.event("target", "shown 0 (Mixed 1)")
+    for n in range(200):  # the joystick at (0.2, 0, -0.1) m/s all along (the helper's states have none)
+        t = rec.tick * TICK_S
+        state = {
+            "t": t,
+            "mode": "mixed",
+            "body_pose_in_world": {"position": [1.0, 0.0, 1.2], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]},
+            "link_in_body": [0.3, 0.0, 0.0],
+            "joystick_velocity_in_world": [0.2, 0.0, -0.1],
+            "desired_position_in_world": [0.5 + 0.001 * n, 0.0, 0.4],
+        }
+        rec.writer.add_message(rec.state, round(t * 1e9), json.dumps(state).encode(), round(t * 1e9))
+        rec.tick += 1
+    rec.tick -= 1
+    rec.event("target", "validated 0 in 0.995 s (Mixed 1)")
+    rec.event("target", "shown 1 (Mixed 1)")
+    rec.tick += 4
+    rec.event("target", "missed 1 after 0.020 s (Mixed 1)")
+    rec.event("trial", "end 0 Mixed 1: 1 targets, 1 missed, complete")
+    rec.event("trial", "start 1 Bubble 1 (bubble), trial 2/2, attempt 1")
+    rec.event("target", "shown 0 (Bubble 1)")
+    rec.tick += 10
+    rec.event("target", "missed 0 after 0.050 s (Bubble 1)")
+    rec.event("trial", "end 1 Bubble 1: 0 targets, 1 missed, complete")
+    rec.close()
+    read = read_file(folder / "run-001.mcap")
+    mixed, bubble = read.attempts
+    assert (mixed.trial_name, mixed.mode, mixed.complete, len(mixed.targets)) == ("Mixed 1", "mixed", True, 1)
+    assert mixed.missed_s == pytest.approx([4 * TICK_S])
+    target = mixed.targets[0]
+    assert target.t_s.shape == (CURVE_POINTS,) and target.joystick_travel_in_world is not None
+    assert_allclose(target.joystick_travel_in_world[0], 0.0)  # nothing before t0 counts
+    assert_allclose(target.joystick_travel_in_world[-1], [0.2 * 199 * TICK_S, 0.0, -0.1 * 199 * TICK_S])
+    assert (bubble.trial_name, bubble.complete, len(bubble.targets)) == ("Bubble 1", True, 0)
+    assert bubble.missed_s == pytest.approx([10 * TICK_S])
+    data = merge(expand([str(folder)])[0], [read])
+    assert [(t.trial_name, len(t.targets), len(t.missed_s)) for t in data.trials] == [
+        ("Mixed 1", 1, 1),
+        ("Bubble 1", 0, 1),
+    ]

@@ -6,10 +6,25 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from apps.analysis.statistics import compare, normality, significance_mark, trial_pairs
+from apps.analysis.report_modes import beyond_the_paper, extended
+from apps.analysis.statistics import (
+    MISSED_FAMILY,
+    MODE_PAIRS,
+    REACHED_FAMILY,
+    compare,
+    mode_pairs,
+    normality,
+    paper_tests,
+    reached_tests,
+    significance_mark,
+    trial_pairs,
+)
+from apps.analysis.tables import TargetRow, TrialCount
 from apps.campaign.answers import simulated_answers
 from apps.campaign.population import PARAMETER_RANGES, draw_participant, draw_population
+from apps.campaign.profiles import MOBILITY_PROFILES, ProfileError, mobility_overrides, schedule_modes
 from apps.participant.traits import DEFAULT_TRAITS, ParticipantTraits, trial_rank
+from common.vocabulary import MODES, PAPER_MODES
 
 
 def test_marks_at_the_papers_thresholds() -> None:
@@ -76,6 +91,67 @@ def test_the_trial_comparisons_are_the_papers() -> None:
         (r.sample_a, r.sample_b): r.correction for r in compare("learning", "t", samples, learning)
     }
     assert corrections[("Joystick 1", "Joystick 2")] == 2 and corrections[("Body 1", "Body 2")] == 1
+
+
+def _row(mode: str, trial: str, time_s: float) -> TargetRow:
+    nan3 = np.full(3, np.nan)
+    return TargetRow("P1", trial, mode, 0, time_s, np.full(6, 0.01), nan3, nan3, None, None)
+
+
+def test_every_mode_present_is_compared_with_every_other_and_the_papers_three_as_before() -> None:
+    assert mode_pairs(["dual", "body", "joystick", "body"]) == list(MODE_PAIRS)
+    pairs = mode_pairs(list(reversed(MODES)))
+    assert len(pairs) == 10 and set(MODE_PAIRS) <= set(pairs) and ("dual", "bubble") in pairs
+    rng = np.random.default_rng(4)
+    rows = [_row(m, f"{m.capitalize()} 1", float(t)) for m in MODES for t in rng.uniform(4, 8, 12)]
+    tests = paper_tests(rows, [])
+    times = [t for t in tests if t.family == "modes" and t.quantity == "completion_time_s"]
+    compared = [t for t in times if t.test == "mann-whitney-u"]
+    assert len(compared) == 10 and {t.correction for t in compared} == {4}  # each mode in four pairs
+    assert {t.family for t in tests}.isdisjoint({MISSED_FAMILY, REACHED_FAMILY})  # nothing missed
+    _, final = trial_pairs(["Joystick 1", "Mixed 1", "Bubble 1", "Joystick 2", "Body 1"])
+    assert final == [("Body 1", "Joystick 2"), ("Mixed 1", "Joystick 2"), ("Bubble 1", "Joystick 2")]
+    assert extended(rows, []) and not extended([r for r in rows if r.mode in PAPER_MODES], [])
+    assert beyond_the_paper([r for r in rows if r.mode in PAPER_MODES], tests, []) == []
+
+
+def test_missed_targets_are_tested_by_fisher_and_ranked_slowest() -> None:
+    counts = [
+        TrialCount("P1", "Dual 1", "dual", 18, (20.0, 20.0)),
+        TrialCount("P2", "Dual 1", "dual", 20, ()),
+        TrialCount("P1", "Body 1", "body", 5, (20.0,) * 15),
+        TrialCount("P1", "Mixed 1", "mixed", 19, (20.0,)),
+    ]
+    results = {(t.sample_a, t.sample_b): t for t in reached_tests(counts)}
+    body_dual = results[("body", "dual")]
+    expected = stats.fisher_exact([[5, 15], [38, 2]], alternative="two-sided")
+    assert body_dual.p == expected.pvalue and body_dual.statistic == expected.statistic
+    assert body_dual.correction == 2 and body_dual.p_corrected == min(1.0, 2 * body_dual.p)
+    assert body_dual.mark == "**" and (body_dual.n_a, body_dual.n_b) == (20, 40)
+    rows = [_row("dual", "Dual 1", 6.0 + 0.1 * k) for k in range(38)] + [
+        _row("body", "Body 1", 5.0 + 0.1 * k) for k in range(5)
+    ]
+    tests = paper_tests(rows, [], counts)
+    reached_only = next(t for t in tests if t.family == "modes" and t.test == "mann-whitney-u")
+    with_missed = next(t for t in tests if t.family == MISSED_FAMILY and t.test == "mann-whitney-u")
+    assert (reached_only.n_a, reached_only.n_b) == (5, 38)  # body faster on what it reached...
+    assert (with_missed.n_a, with_missed.n_b) == (20, 40)  # ... slower with its misses at 20 s
+    assert with_missed.statistic > 0.5 * 20 * 40 > reached_only.statistic * 20 * 40 / (5 * 38)
+    report = "\n".join(beyond_the_paper(rows, tests, counts))
+    assert "| Body | 1 | 5/20 (25 %) |" in report and "| Dual | 2 | 38/40 (95 %) |" in report
+    assert "**modes, targets reached**, fisher-exact, reached: body - dual (x2)" in report
+
+
+def test_the_campaign_profiles_and_schedules_by_name() -> None:
+    assert schedule_modes("extended") == MODES and schedule_modes("paper")[:3] == PAPER_MODES
+    assert schedule_modes("mixed, bubble,mixed") == ("mixed", "bubble", "mixed")
+    with pytest.raises(ProfileError, match="'fly' is not a mode"):
+        schedule_modes("body,fly")
+    with pytest.raises(ProfileError, match="not one of default, limited"):
+        mobility_overrides("wheelchair")
+    limited = mobility_overrides("limited")
+    assert limited["simulated_operator"]["body_step_range_m"] == 0.02
+    assert limited["session"]["target_time_limit_s"] > 0 and MOBILITY_PROFILES["default"] == {}
 
 
 def test_simulated_participants_differ_and_are_their_own_seeds() -> None:

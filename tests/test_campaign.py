@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from apps.analysis.figures import MODE_TITLES
 from apps.analysis.report import FIGURES
 from apps.analysis.tables import TARGET_COLUMNS
 from apps.cli import main
+from common.vocabulary import PAPER_MODES
 
 pytestmark = pytest.mark.slow  # two whole simulated sessions in child processes, then their analysis
 
@@ -73,7 +73,8 @@ def test_the_campaign_writes_every_file_for_participants_who_differ(campaign_fol
     assert "**Simulated participants**" in report and "questionnaire answers are simulated" in report
     assert "| b(tf) median X / Y / Z, Dual 1 | 0.73 / 0.72 / 0.76 |" in report
     assert all(f"![{caption}]({name}.png)" in report for name, caption in FIGURES)
-    assert set(MODE_TITLES) == {row["mode"] for row in rows}
+    assert set(PAPER_MODES) == {row["mode"] for row in rows}
+    assert "## Every mode" not in report and not (campaign_folder / "targets_reached.png").exists()
 
 
 def test_analyze_refuses_a_bad_questionnaire_and_a_missing_path_naming_them(

@@ -17,8 +17,10 @@ from daemon.session import manifest as manifest_module
 from daemon.session.manifest import (
     MANIFEST_NAME,
     Attempt,
+    Manifest,
     ManifestError,
     ManifestWriter,
+    manifest_json,
     mark_interrupted,
     new_manifest,
     read_manifest,
@@ -34,6 +36,18 @@ def test_the_paper_schedule_names_its_seven_trials() -> None:
     assert Config().session.schedule == PAPER_SCHEDULE
 
 
+def test_a_schedule_with_the_new_modes_names_them_and_the_manifest_carries_them() -> None:
+    config = SessionConfig.model_validate({"schedule": ["mixed", "bubble", "dual", "mixed"]})
+    manifest = new_manifest("P01", config, "now")
+    assert [(t.mode, t.name) for t in manifest.trials] == [
+        ("mixed", "Mixed 1"),
+        ("bubble", "Bubble 1"),
+        ("dual", "Dual 1"),
+        ("mixed", "Mixed 2"),
+    ]
+    assert Manifest.model_validate_json(manifest_json(manifest), strict=True) == manifest
+
+
 @pytest.mark.parametrize(
     ("section", "needle"),
     [
@@ -42,6 +56,7 @@ def test_the_paper_schedule_names_its_seven_trials() -> None:
         ({"default_gain_index": 5}, "session.default_gain_index 5 must be < 5"),
         ({"simulated_gain_index": 9}, "session.simulated_gain_index 9"),
         ({"schedule": ["body", "fly"]}, "schedule"),
+        ({"target_time_limit_s": 0.0}, "target_time_limit_s"),
         ({"buttons": {"gain": 1, "keep": 1}}, "a different button"),
         ({"schedul": []}, "schedul"),
     ],

@@ -152,6 +152,24 @@ def test_a_whole_session_runs_its_phases_in_order() -> None:
     assert session.command("next") == "session_done"
 
 
+def test_a_target_not_reached_within_the_time_limit_is_missed_and_the_next_one_shown() -> None:
+    """session.target_time_limit_s (a campaign's participant who cannot reach a target): the target is
+    missed at the limit, the next appears on the same tick, and the trial ends when all are done."""
+    session = _session(_config(familiarisation=False, target_time_limit_s=0.5, schedule=["bubble"]))
+    session.tick()
+    assert session.command("next") is None and session.control.mode == "bubble"
+    session.arm()
+    session.tick(CENTER + 1.0, ticks=50)  # far from every target: shown at the first, 0.49 s ago
+    assert _kinds(session, "target") == ["shown 0 (Bubble 1)"]
+    session.tick(CENTER + 1.0)
+    assert _kinds(session, "target")[-2:] == ["missed 0 after 0.500 s (Bubble 1)", "shown 1 (Bubble 1)"]
+    session.reach_all_targets()  # the other three are reached
+    attempt = session.task.manifest.trials[0].attempts[-1]
+    assert (attempt.targets_reached, attempt.targets_missed, attempt.status) == (3, 1, "complete")
+    assert _kinds(session, "trial")[-1] == "end 0 Bubble 1: 3 targets, 1 missed, complete"
+    assert session.task.done
+
+
 def test_each_trial_arm_centres_every_trial_on_its_own_arm() -> None:
     session = _session(_config(sphere_center="each_trial_arm", familiarisation=False))
     session.tick()

@@ -27,9 +27,12 @@ from apps.analysis.sources import ParticipantData, expand, merge
 from apps.analysis.statistics import TestResult, paper_tests, write_tests
 from apps.analysis.tables import (
     TargetRow,
+    TrialCount,
     curve_bands,
     target_rows,
+    trial_counts,
     write_curves,
+    write_reached,
     write_targets,
     write_trials,
 )
@@ -41,6 +44,7 @@ class Analysis:
 
     Attributes:
         participants, rows, tests: the participants read, their targets' metrics, the tests.
+        counts: per trial, its targets reached and missed.
         files: every file written.
         read_s: reading the recordings (wall time) [s]; compute_s: the rest [s].
         states: state messages in the recordings.
@@ -53,6 +57,7 @@ class Analysis:
     read_s: float = 0.0
     compute_s: float = 0.0
     states: int = 0
+    counts: list[TrialCount] = field(default_factory=list)
 
 
 def read_all(
@@ -125,23 +130,28 @@ def analyze(
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
         rows = target_rows(participants)
-        tests = paper_tests(rows, answers)
+        counts = trial_counts(participants)
+        tests = paper_tests(rows, answers, counts)
         bands = curve_bands([row for row in rows if row.mode == "dual"])
-        result = Analysis(participants, rows, tests, read_s=read_s, states=states)
+        mixed_bands = curve_bands([row for row in rows if row.mode == "mixed"])
+        result = Analysis(participants, rows, tests, read_s=read_s, states=states, counts=counts)
         result.files += [
             write_targets(folder / "targets.csv", rows),
             write_trials(folder / "trials.csv", rows),
+            write_reached(folder / "reached.csv", counts),
             write_curves(folder / "curves.csv", bands),
             write_tests(folder / "tests.csv", tests),
         ]
-        for paths_drawn in _draw(pool, rows, tests, answers, bands, folder):
+        if any(row.mode == "mixed" for row in rows):
+            result.files.append(write_curves(folder / "curves_mixed.csv", mixed_bands))
+        for paths_drawn in _draw(pool, rows, counts, tests, answers, (bands, mixed_bands), folder):
             result.files += paths_drawn
     finally:
         if pool is not None:
             pool.close()
             pool.join()
     simulated = simulated_participants or any(data.simulated for data in participants)
-    report = write_report(folder / "report.md", rows, answers, tests, list(paths), simulated)
+    report = write_report(folder / "report.md", rows, answers, tests, list(paths), simulated, counts)
     result.files.append(report)
     result.compute_s = time.perf_counter() - started - read_s
     return result
@@ -150,22 +160,28 @@ def analyze(
 def _draw(
     pool: Pool | None,
     rows: list[TargetRow],
+    counts: list[TrialCount],
     tests: list[TestResult],
     answers: list[Answers],
-    bands: dict[str, FloatArray],
+    bands: tuple[dict[str, FloatArray], dict[str, FloatArray]],
     folder: Path,
 ) -> list[list[Path]]:
     """Every figure, on the pool's processes when there is one (each figure is a second or so of
-    matplotlib, the analysis's largest cost after the reading)."""
+    matplotlib, the analysis's largest cost after the reading): the paper's, and the mixed mode's
+    control distribution when mixed trials are there, the targets reached when some were missed."""
     calls: list[tuple[Callable[..., list[Path]], tuple[Any, ...]]] = [
         (figures.completion_time_per_participant, (rows, tests, folder)),
         (figures.total_body_displacement, (rows, tests, folder, False)),
         (figures.total_body_displacement, (rows, tests, folder, True)),
         (figures.questionnaires, (answers, tests, folder)),
-        (figures.control_distribution, (bands, folder)),
+        (figures.control_distribution, (bands[0], folder)),
         (figures.completion_time_per_trial, (rows, tests, folder)),
         (figures.body_usage, (rows, tests, folder)),
     ]
+    if any(row.mode == "mixed" for row in rows):
+        calls.append((figures.control_distribution, (bands[1], folder, "mixed")))
+    if any(count.missed for count in counts):
+        calls.append((figures.targets_reached, (counts, tests, folder)))
     if pool is None:
         return [function(*arguments) for function, arguments in calls]
     pending = [pool.apply_async(function, arguments) for function, arguments in calls]

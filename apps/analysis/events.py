@@ -6,13 +6,15 @@ A study session (:mod:`daemon.session.session_task`) writes, as ``kind: detail``
     trial:   start 4 Body 2 (body), trial 5/7, attempt 1[, redo]
     target:  shown 3 (Body 2)
     target:  validated 3 in 2.345 s (Body 2)
-    trial:   end 4 Body 2: 30 targets, complete  |  abort 4 Body 2 after ...  |  interrupted 4 Body 2: ...
+    target:  missed 3 after 20.000 s (Body 2)      (session.target_time_limit_s: given up)
+    trial:   end 4 Body 2: 30 targets, complete  |  end 4 Body 2: 12 targets, 18 missed, complete
+             |  abort 4 Body 2 after ...  |  interrupted 4 Body 2: ...
 
 and a plain ``bodylink run`` trial (:mod:`daemon.task.task`) writes ``trial: start: 30 targets``,
 ``target: shown K``, ``target: reached K in X s`` and ``trial: done``. A target's t0 is the time of
 its ``shown`` event and tf that of its ``validated`` (``reached``) event: the ticks that showed and
-validated it. These are the only facts the analysis takes from events; everything else comes from
-the state messages between t0 and tf.
+validated it; of a missed target, only how long it was shown. These are the only facts the analysis takes from
+events; everything else comes from the state messages between t0 and tf.
 """
 
 from __future__ import annotations
@@ -20,9 +22,12 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
+from common.vocabulary import MODES
+
 _SESSION = re.compile(r"^(?:start|resume): participant (?P<participant>[A-Za-z0-9_.\-]+),")
-_TRIAL_START = re.compile(r"^start (?P<index>\d+) (?P<name>.+) \((?P<mode>joystick|body|dual)\), trial ")
-_TRIAL_END = re.compile(r"^end (?P<index>\d+) .+: \d+ targets, complete$")
+_TRIAL_START = re.compile(rf"^start (?P<index>\d+) (?P<name>.+) \((?P<mode>{'|'.join(MODES)})\), trial ")
+_TRIAL_END = re.compile(r"^end (?P<index>\d+) .+: \d+ targets(?:, \d+ missed)?, complete$")
+_MISSED = re.compile(r"^missed (?P<index>\d+) after ")
 _TRIAL_CUT = re.compile(r"^(?:abort|interrupted) (?P<index>\d+) ")
 _SHOWN = re.compile(r"^shown (?P<index>\d+)(?: \(.*\))?$")
 _VALIDATED = re.compile(r"^(?:validated|reached) (?P<index>\d+) in ")
@@ -46,8 +51,10 @@ class AttemptSpan:
         trial_index: the trial's place in the schedule (0 for a plain run).
         trial_name: "Body 2" (a plain run: its mode and 1, set from the states).
         mode: the trial's control mode ("" until known, for a plain run).
-        complete: the attempt ended with every target validated.
+        complete: the attempt ended with every target validated or missed.
         targets: the validated targets, in order.
+        missed_s: for each target missed (given up at the session's time limit), how long it was
+            shown [s].
     """
 
     trial_index: int
@@ -55,6 +62,7 @@ class AttemptSpan:
     mode: str
     complete: bool = False
     targets: list[TargetSpan] = field(default_factory=list)
+    missed_s: list[float] = field(default_factory=list)
 
 
 class EventReader:
@@ -88,6 +96,11 @@ class EventReader:
             shown = _SHOWN.match(detail)
             if shown:
                 self._shown = (int(shown["index"]), t_s)
+                return None
+            missed = _MISSED.match(detail)
+            if missed and self._shown is not None and self._shown[0] == int(missed["index"]):
+                self._current.missed_s.append(t_s - self._shown[1])
+                self._shown = None
                 return None
             validated = _VALIDATED.match(detail)
             if validated and self._shown is not None and self._shown[0] == int(validated["index"]):

@@ -21,10 +21,12 @@ from matplotlib.patches import Rectangle
 
 from apps.analysis.metrics import FloatArray
 from apps.analysis.questionnaire import Answers
-from apps.analysis.statistics import MODES, TBD_NAMES, TestResult
-from apps.analysis.tables import AXES, CURVE_GRID, TargetRow
+from apps.analysis.statistics import REACHED_FAMILY, TBD_NAMES, TestResult, modes_present
+from apps.analysis.tables import AXES, CURVE_GRID, TargetRow, TrialCount
+from common.vocabulary import PAPER_MODES
+from daemon.session.schedule import MODE_TITLES
 
-# The paper's modes, and the two beyond it (a plain run's trial in them shows in the per-trial figure).
+# The paper's modes, and the two beyond it; each figure shows the modes present in its data.
 MODE_COLOURS = {
     "joystick": "#d62728",
     "body": "#1f77b4",
@@ -32,7 +34,6 @@ MODE_COLOURS = {
     "mixed": "#9467bd",
     "bubble": "#ff7f0e",
 }
-MODE_TITLES = {"joystick": "Joystick", "body": "Body", "dual": "Dual"}
 DPI = 110
 
 
@@ -107,16 +108,18 @@ def completion_time_per_participant(
 ) -> list[Path]:
     participants = list(dict.fromkeys(row.participant for row in rows))
     groups = [*participants, "all"]
+    modes = modes_present([row.mode for row in rows])
     values = {
         (group, mode): _finite(
             [r.completion_time_s for r in rows if r.mode == mode and group in ("all", r.participant)]
         )
         for group in groups
-        for mode in MODES
+        for mode in modes
     }
-    figure, ax = plt.subplots(figsize=(max(6.0, 0.7 * len(groups) + 2), 4.0))
+    width = 0.7 * len(groups) * max(1.0, len(modes) / 3) + 2  # the paper's look with three modes
+    figure, ax = plt.subplots(figsize=(max(6.0, width), 4.0))
     _grouped_boxes(
-        ax, groups, MODES, values, MODE_COLOURS, {"all": _marks(tests, "modes", "completion_time_s")}
+        ax, groups, modes, values, MODE_COLOURS, {"all": _marks(tests, "modes", "completion_time_s")}
     )
     ax.set_xlabel("participant")
     ax.set_ylabel("completion time per target [s]")
@@ -130,14 +133,15 @@ def total_body_displacement(
     components = range(3, 6) if rotation else range(3)
     labels = ["alpha", "beta", "gamma"] if rotation else ["X", "Y", "Z"]
     scale = 1.0 if rotation else 100.0  # translation in cm, as the paper's figure
+    modes = modes_present([row.mode for row in rows])
     values = {
         (label, mode): _finite([r.tbd[k] * scale for r in rows if r.mode == mode])
         for k, label in zip(components, labels, strict=True)
-        for mode in MODES
+        for mode in modes
     }
     marks = {label: _marks(tests, "modes", TBD_NAMES[k]) for k, label in zip(components, labels, strict=True)}
-    figure, ax = plt.subplots(figsize=(6.5, 4.0))
-    _grouped_boxes(ax, labels, MODES, values, MODE_COLOURS, marks)
+    figure, ax = plt.subplots(figsize=(6.5 if len(modes) <= 3 else 8.5, 4.0))
+    _grouped_boxes(ax, labels, modes, values, MODE_COLOURS, marks)
     ax.set_xlabel("rotation component in E_H(t0)" if rotation else "axis of E_H(t0)")
     ax.set_ylabel("TBD per target [rad]" if rotation else "TBD per target [cm]")
     ax.set_title("Total body displacement per target, " + ("rotation" if rotation else "translation"))
@@ -146,14 +150,15 @@ def total_body_displacement(
 
 def questionnaires(answers: Sequence[Answers], tests: Sequence[TestResult], out: Path) -> list[Path]:
     groups = [f"Q{q + 1}" for q in range(6)]
+    modes = modes_present([a.mode for a in answers]) or PAPER_MODES
     values = {
         (f"Q{q + 1}", mode): _finite([a.answers[q] for a in answers if a.mode == mode])
         for q in range(6)
-        for mode in MODES
+        for mode in modes
     }
     marks = {f"Q{q + 1}": _marks(tests, "modes", f"q{q + 1}") for q in range(6)}
     figure, ax = plt.subplots(figsize=(8.0, 4.0))
-    _grouped_boxes(ax, groups, MODES, values, MODE_COLOURS, marks)
+    _grouped_boxes(ax, groups, modes, values, MODE_COLOURS, marks)
     ax.set_xlabel("question")
     ax.set_ylabel("answer [-3 very little ... 3 very much]")
     simulated = " (simulated answers)" if any(a.simulated for a in answers) else ""
@@ -161,7 +166,9 @@ def questionnaires(answers: Sequence[Answers], tests: Sequence[TestResult], out:
     return _save(figure, out, "questionnaires")
 
 
-def control_distribution(bands: dict[str, FloatArray], out: Path) -> list[Path]:
+def control_distribution(bands: dict[str, FloatArray], out: Path, mode: str = "dual") -> list[Path]:
+    """b(t) and j(t) per axis of one mode where two inputs act (``control_distribution.png`` for dual
+    mode, as the paper's; ``control_distribution_mixed.png`` for mixed mode)."""
     figure, axes = plt.subplots(1, 3, figsize=(10.0, 3.4), sharey=True)
     for k, (ax, axis) in enumerate(zip(axes, AXES, strict=True)):
         for name, colour, label in (("b", "#1f77b4", "body b(t)"), ("j", "#d62728", "joystick j(t)")):
@@ -173,8 +180,8 @@ def control_distribution(bands: dict[str, FloatArray], out: Path) -> list[Path]:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("share of the displacement delta(tf) [-]")
     axes[0].legend(fontsize=8)
-    figure.suptitle("Control distribution in dual mode: median, band 25th to 75th percentile")
-    return _save(figure, out, "control_distribution")
+    figure.suptitle(f"Control distribution in {mode} mode: median, band 25th to 75th percentile")
+    return _save(figure, out, "control_distribution" if mode == "dual" else f"control_distribution_{mode}")
 
 
 def completion_time_per_trial(
@@ -213,8 +220,14 @@ def _trial_order(trial: str, rows: Sequence[TargetRow]) -> int:
 
 
 def body_usage(rows: Sequence[TargetRow], tests: Sequence[TestResult], out: Path) -> list[Path]:
-    duals = sorted({r.trial for r in rows if r.mode == "dual"}, key=lambda n: int(n.split()[-1]))
-    colours = dict(zip(duals, ("#9ecae1", "#2171b5", "#08306b", "#6baed6"), strict=False))
+    def order(name: str) -> tuple[int, int]:
+        return (0 if name.startswith("Dual ") else 1, int(name.split()[-1]))
+
+    # Dual trials in blues (the paper's figure); mixed trials, where two inputs act too, in purples.
+    duals = sorted({r.trial for r in rows if r.mode in ("dual", "mixed")}, key=order)
+    blues = iter(("#9ecae1", "#2171b5", "#08306b", "#6baed6", "#c6dbef", "#4292c6"))
+    purples = iter(("#bcbddc", "#6a51a3", "#3f007d", "#9e9ac8", "#dadaeb", "#807dba"))
+    colours = {name: next(blues if name.startswith("Dual ") else purples, "#999999") for name in duals}
     groups = [axis.upper() for axis in AXES]
     values = {
         (axis.upper(), trial): _finite([100.0 * r.b_tf[k] for r in rows if r.trial == trial])
@@ -233,5 +246,40 @@ def body_usage(rows: Sequence[TargetRow], tests: Sequence[TestResult], out: Path
     _grouped_boxes(ax, groups, duals, values, colours, marks)
     ax.set_xlabel("axis of E_H(t0)")
     ax.set_ylabel("body usage b(tf) [%]")
-    ax.set_title("Body usage per dual trial")
+    ax.set_title(
+        "Body usage per dual trial"
+        if all(n.startswith("Dual ") for n in duals)
+        else "Body usage per trial where two inputs act"
+    )
     return _save(figure, out, "body_usage")
+
+
+def targets_reached(counts: Sequence[TrialCount], tests: Sequence[TestResult], out: Path) -> list[Path]:
+    """The share of targets reached per mode: a bar for all participants pooled, a dot per
+    participant, and the brackets of Fisher's exact tests (drawn only when targets were missed)."""
+    modes = modes_present([c.mode for c in counts])
+    figure, ax = plt.subplots(figsize=(1.3 * len(modes) + 2.5, 4.0))
+    for x, mode in enumerate(modes):
+        mine = [c for c in counts if c.mode == mode]
+        reached, total = sum(c.reached for c in mine), sum(c.reached + c.missed for c in mine)
+        ax.bar(x, 100.0 * reached / max(total, 1), color=MODE_COLOURS[mode], alpha=0.6, width=0.6)
+        per_participant: dict[str, list[int]] = {}
+        for c in mine:
+            tally = per_participant.setdefault(c.participant, [0, 0])
+            tally[0] += c.reached
+            tally[1] += c.reached + c.missed
+        shares = [100.0 * r / max(t, 1) for r, t in per_participant.values()]
+        spread = np.linspace(-0.15, 0.15, len(shares)) if len(shares) > 1 else np.zeros(1)
+        ax.plot(x + spread, shares, "k.", markersize=5)
+        ax.text(x, 2.0, f"{reached}/{total}", ha="center", va="bottom", fontsize=8)
+    level = 104.0
+    for t in tests:
+        if t.family == REACHED_FAMILY and t.mark:
+            _bracket(ax, modes.index(t.sample_a), modes.index(t.sample_b), level, t.mark, 2.0)
+            level += 6.0
+    ax.set_xticks(range(len(modes)), [MODE_TITLES[m] for m in modes])
+    ax.set_ylim(0.0, max(110.0, level + 4.0))
+    ax.set_ylabel("targets reached [%]")
+    ax.set_title("Targets reached per mode (bar: pooled; dots: participants)")
+    ax.grid(axis="y", alpha=0.3)
+    return _save(figure, out, "targets_reached")

@@ -16,6 +16,10 @@ so (or its ``X``, ``Y``, ``Z`` columns are the marker's own axes, whatever they 
   ``delta(t) = R0^T (x_{W->E*}(t) - x_{W->E*}(t0))``, ``delta_B = delta - delta_J``, and
   ``b = delta_B / delta(tf)``, ``j = delta_J / delta(tf)``; an axis with ``|delta(tf)| < 2 cm`` (the
   task's tolerance) is left out (NaN) for that target.
+- **Control distribution** (mixed mode, beyond the paper), the same shares with the joystick's part
+  the travel its applied velocity gave the desired point since t0, in E_H(t0):
+  ``delta_J(t) = R0^T sum(v_J dt)`` (the link is re-shaped to the point each tick in this mode, so its
+  change is not the joystick's), ``delta_B = delta - delta_J``.
 """
 
 from __future__ import annotations
@@ -114,9 +118,26 @@ def control_distribution(
     The axes the 2 cm rule leaves out are NaN in ``b`` and ``j`` (``delta(tf)`` keeps every axis).
     """
     link = np.asarray(link_in_body, dtype=np.float64)
+    return _shares(quat0_xyzw, link - link[0], desired_in_world)
+
+
+def mixed_control_distribution(
+    quat0_xyzw: FloatArray, joystick_travel_in_world: FloatArray, desired_in_world: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``b(t)``, ``j(t)`` (n, 3) and ``delta(tf)`` (3,) [m] of one mixed-mode target, from the
+    joystick's travel since t0 in W, (n, 3) [m] (see the module's docstring); axes left out as in
+    :func:`control_distribution`."""
+    r0 = rotation_matrices(quat0_xyzw)
+    travel_in_start = np.asarray(joystick_travel_in_world, dtype=np.float64) @ r0  # rows: R0^T j(t)
+    return _shares(quat0_xyzw, travel_in_start, desired_in_world)
+
+
+def _shares(
+    quat0_xyzw: FloatArray, delta_joystick: FloatArray, desired_in_world: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The body's and the joystick's shares of the desired point's displacement, given delta_J."""
     desired = np.asarray(desired_in_world, dtype=np.float64)
     r0 = rotation_matrices(quat0_xyzw)
-    delta_joystick = link - link[0]
     delta = (desired - desired[0]) @ r0  # each row is R0^T (x(t) - x(t0))
     delta_body = delta - delta_joystick
     total = delta[-1]

@@ -4,9 +4,13 @@ The recording's ``bodylink/events`` give each target's t0 and tf (:mod:`apps.ana
 its ``bodylink/state`` messages, one per tick, give between them the body pose E_H in W
 (``body_pose_in_world``), the link x_{H->E*} (``link_in_body``) and the desired point x_{W->E*}
 (``desired_position_in_world``). Every metric of the paper needs these at t0 and tf only, except
-the control distribution of a dual-mode target, which is a curve over normalised time: for it the
-states at :data:`CURVE_POINTS` instants evenly spread over [t0, tf] are kept (the nearest tick to
-each). So of the ~200 states a second only a few per target are decoded (JSON), and no other
+the control distribution of a target where two inputs act (dual and mixed modes), which is a curve
+over normalised time: for it the states at :data:`CURVE_POINTS` instants evenly spread over [t0, tf]
+are kept (the nearest tick to each). In mixed mode the link is re-shaped to the desired point every
+tick, so the joystick's share is not the link's change: it is the joystick velocity each tick applied
+(``joystick_velocity_in_world``, on the joystick's axes) times that tick's step, summed from t0,
+for which every state of a mixed target is read (its one field, not the whole JSON). So of the ~200
+states a second only a few per target are decoded (JSON), and no other
 message is touched: the states' times and places come from the chunks' message indexes, a chunk's
 worth at a time (:mod:`apps.analysis.mcap_scan`), so reading a recording costs far less than
 iterating it with the ``mcap`` library.
@@ -16,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +37,8 @@ TOPICS = frozenset((STATE_TOPIC, EVENTS_TOPIC, RUN_TOPIC))
 CURVE_POINTS = 101  # normalised time 0, 0.01, ..., 1 for the control-distribution curves
 # An event's time and its tick's state time may differ in the last bits (rounded apart) [s].
 SAME_TICK_S = 1e-6
+TWO_INPUT_MODES = ("dual", "mixed")  # the modes whose control distribution is measured
+_JOYSTICK_VELOCITY = re.compile(rb'"joystick_velocity_in_world":\s*\[([^\]]*)\]')
 _NAN3 = (float("nan"),) * 3
 _NAN4 = (float("nan"),) * 4
 
@@ -53,6 +60,8 @@ class TargetSamples:
         link_in_body: x_{H->E*}, the link in E_H [m], (n, 3).
         desired_in_world: x_{W->E*}, the desired point in W [m], (n, 3).
         mode: the control mode of the states (the first one's).
+        joystick_travel_in_world: mixed mode: the joystick's travel since t0 at each sample, the sum of
+            every tick's applied joystick velocity times its step, (n, 3) [m]; None in other modes.
     """
 
     index: int
@@ -64,17 +73,20 @@ class TargetSamples:
     link_in_body: NDArray[np.float64]
     desired_in_world: NDArray[np.float64]
     mode: str
+    joystick_travel_in_world: NDArray[np.float64] | None = None
 
 
 @dataclass(slots=True)
 class AttemptRead:
-    """One attempt at a trial in one recording, with its targets' samples."""
+    """One attempt at a trial in one recording: its targets' samples, and how long each of its missed
+    targets was shown [s]."""
 
     trial_index: int
     trial_name: str
     mode: str
     complete: bool
     targets: list[TargetSamples] = field(default_factory=list)
+    missed_s: list[float] = field(default_factory=list)
 
 
 @dataclass(slots=True)
@@ -144,12 +156,15 @@ def _samples(span: TargetSpan, parts: list[_Part]) -> TargetSamples:
 
     first = _sample(payload(0))
     picks = [0, len(times) - 1]
-    if first[1] == "dual":
+    if first[1] in TWO_INPUT_MODES and len(times) > 1:
         wanted = span.t0_s + np.linspace(0.0, 1.0, CURVE_POINTS) * (span.tf_s - span.t0_s)
         right = np.clip(np.searchsorted(times, wanted), 1, len(times) - 1)
         nearer_left = (wanted - times[right - 1]) <= (times[right] - wanted)
         picks = np.where(nearer_left, right - 1, right).tolist()
     decoded = [first if pick == 0 else _sample(payload(pick)) for pick in picks]
+    travel = None
+    if first[1] == "mixed":
+        travel = _joystick_travel(times, [payload(k) for k in range(len(times))])[picks]
     return TargetSamples(
         index=span.index,
         t0_s=span.t0_s,
@@ -160,7 +175,25 @@ def _samples(span: TargetSpan, parts: list[_Part]) -> TargetSamples:
         link_in_body=np.array([row[4] for row in decoded], dtype=np.float64),
         desired_in_world=np.array([row[5] for row in decoded], dtype=np.float64),
         mode=first[1],
+        joystick_travel_in_world=travel,
     )
+
+
+def _joystick_velocity(payload: bytes) -> tuple[float, float, float]:
+    """A state's ``joystick_velocity_in_world`` [m/s], by its one field (the whole JSON if the field
+    is not written as the daemon writes it)."""
+    match = _JOYSTICK_VELOCITY.search(payload)
+    values = match[1].split(b",") if match else json.loads(payload)["joystick_velocity_in_world"]
+    x, y, z = (float(value) for value in values)
+    return x, y, z
+
+
+def _joystick_travel(times_s: NDArray[np.float64], payloads: list[bytes]) -> NDArray[np.float64]:
+    """The joystick's travel since the first state, at each state, (n, 3) [m]: a tick's velocity
+    applies over its own step (the time since the tick before), as the link integrates it."""
+    velocities = np.array([_joystick_velocity(p) for p in payloads], dtype=np.float64).reshape(-1, 3)
+    steps = np.diff(times_s, prepend=times_s[0])
+    return np.asarray(np.cumsum(velocities * steps[:, None], axis=0), dtype=np.float64)
 
 
 def read_file(path: str | os.PathLike[str]) -> FileRead:
@@ -230,6 +263,7 @@ def read_file(path: str | os.PathLike[str]) -> FileRead:
     for span in events.attempts:
         read = attempt_of(span)
         read.complete = span.complete
+        read.missed_s = span.missed_s
         if not read.mode and read.targets:  # a plain run's trial: its mode is the states'
             read.mode = read.targets[0].mode
             read.trial_name = f"{read.mode.capitalize()} 1"

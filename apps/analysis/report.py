@@ -2,7 +2,10 @@
 
 The table puts each figure the paper publishes (its "Results") beside the same quantity of this
 data; then every significant difference, the figures (PNG, embedded), and where the CSV files are.
-Simulated participants and simulated questionnaire answers are said so at the top.
+Simulated participants and simulated questionnaire answers are said so at the top. When the data
+holds modes beyond the paper's or missed targets, the report has three sections more
+(:mod:`apps.analysis.report_modes`): every mode in the same metrics, the new modes against dual and
+body mode, and which tests compare which modes.
 """
 
 from __future__ import annotations
@@ -14,8 +17,9 @@ import numpy as np
 
 from apps.analysis.metrics import FloatArray
 from apps.analysis.questionnaire import Answers
-from apps.analysis.statistics import TestResult
-from apps.analysis.tables import AXES, TargetRow
+from apps.analysis.report_modes import beyond_the_paper, every_mode_figures, extended
+from apps.analysis.statistics import COMPARISONS, TestResult
+from apps.analysis.tables import AXES, TargetRow, TrialCount
 
 FIGURES = (
     (
@@ -135,6 +139,7 @@ def write_report(
     tests: Sequence[TestResult],
     sources: Sequence[str],
     simulated_participants: bool,
+    counts: Sequence[TrialCount] = (),
 ) -> Path:
     """Write ``report.md`` beside the figures and CSV files it names."""
     participants = sorted({r.participant for r in rows})
@@ -156,6 +161,7 @@ def write_report(
         "recordings; "
         f"{len(answers)} questionnaires.",
         "",
+        *beyond_the_paper(rows, tests, counts),
         "## The paper's figures beside this data's",
         "",
         *paper_table(rows, answers, tests),
@@ -166,10 +172,11 @@ def write_report(
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for t in tests:
-        if t.test == "mann-whitney-u" and t.mark:
+        if t.test in COMPARISONS and t.mark:
+            statistic = f"{t.statistic:.0f}" if t.test == "mann-whitney-u" else f"OR {t.statistic:.2g}"
             lines.append(
                 f"| {t.family} | {t.quantity} | {t.sample_a} | {t.sample_b} | {t.n_a} / {t.n_b} | "
-                f"{t.statistic:.0f} | {t.p:.2g} | {t.p_corrected:.2g} (x{t.correction}) | {t.mark} |"
+                f"{statistic} | {t.p:.2g} | {t.p_corrected:.2g} (x{t.correction}) | {t.mark} |"
             )
     normal = [t for t in tests if t.test == "shapiro-wilk" and np.isfinite(t.p)]
     not_normal = sum(t.p < 0.05 for t in normal)
@@ -181,7 +188,7 @@ def write_report(
         "## Figures",
         "",
     ]
-    for name, caption in FIGURES:
+    for name, caption in (*FIGURES, *every_mode_figures(rows, counts)):
         lines += [f"### {caption}", "", f"![{caption}]({name}.png)", "", f"PDF: [{name}.pdf]({name}.pdf)", ""]
     lines += [
         "## Files",
@@ -192,5 +199,9 @@ def write_report(
         "- `tests.csv`: every statistical test",
         "",
     ]
+    if extended(rows, counts):
+        lines[-1:-1] = ["- `reached.csv`: per participant and trial, the targets reached and missed"]
+    if any(r.mode == "mixed" for r in rows):
+        lines[-1:-1] = ["- `curves_mixed.csv`: b(t), j(t) in mixed mode, as `curves.csv`"]
     path.write_text("\n".join(lines), encoding="utf-8")
     return path

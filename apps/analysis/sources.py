@@ -30,12 +30,14 @@ class Source:
 
 @dataclass(slots=True)
 class TrialData:
-    """One trial of one participant: the targets of its attempt that counts."""
+    """One trial of one participant: the targets of its attempt that counts (validated), and for each
+    of its targets missed (given up at the session's time limit) how long it was shown [s]."""
 
     trial_index: int
     trial_name: str
     mode: str
     targets: list[TargetSamples]
+    missed_s: list[float] = field(default_factory=list)
 
 
 @dataclass(slots=True)
@@ -82,9 +84,9 @@ def merge(source: Source, reads: list[FileRead]) -> ParticipantData:
     for read in reads:
         plain = read.participant is None
         for attempt in read.attempts:
-            if (attempt.complete or plain) and attempt.targets:
+            if (attempt.complete or plain) and (attempt.targets or attempt.missed_s):
                 counted[attempt.trial_index] = TrialData(
-                    attempt.trial_index, attempt.trial_name, attempt.mode, attempt.targets
+                    attempt.trial_index, attempt.trial_name, attempt.mode, attempt.targets, attempt.missed_s
                 )
     data = ParticipantData(participant, str(source.path), simulated=any(read.simulated for read in reads))
     data.trials = [counted[index] for index in sorted(counted)]

@@ -5,17 +5,26 @@ family of comparisons, each test's p-value is multiplied by the number of compar
 sample serves in (modes against each other: each mode serves in two, so 2; Body 1 against Body 2
 alone: 1), capped at 1. Marks: ``*`` for a corrected p < 0.05, ``**`` for p < 0.005.
 
-The comparisons (:func:`paper_tests`): the three modes against each other for the completion time,
-each TBD component and each question; the first trial of each mode against its later ones, and the
-last body and dual trials against the last joystick trial (Body 2 and Dual 2 against Joystick 3),
-for the completion time; Dual 1 against Dual 2 for b(tf) per axis. Every sample compared also gets a
-Shapiro-Wilk row. Samples are the targets pooled over participants (the questionnaires: one answer
-per participant and mode).
+The comparisons (:func:`paper_tests`): the modes present against each other, every pair, for the
+completion time, each TBD component and each question (the paper's three: three pairs, each mode in
+two; with the two modes beyond the paper, ten pairs, each mode in four, so a correction of 4); the
+first trial of each mode against its later ones, and the last trial of every other mode against the
+last joystick trial (the paper's: Body 2 and Dual 2 against Joystick 3), for the completion time;
+the first against the last dual trial (and mixed trial) for b(tf) per axis. Every sample compared
+also gets a Shapiro-Wilk row. Samples are the targets pooled over participants (the questionnaires:
+one answer per participant and mode).
+
+When targets were missed (a session's ``target_time_limit_s``; never in the paper), the completion
+times above are those of the targets reached only, and two families more compare the modes, every
+pair: the share of targets reached (Fisher's exact test on reached and missed counts, its statistic
+the odds ratio), and the completion time with each missed target counted as the time it was shown
+(the limit: slower than any target reached, which is all a rank test uses of it).
 """
 
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import warnings
 from collections import Counter
@@ -28,10 +37,16 @@ from scipy import stats
 
 from apps.analysis.metrics import FloatArray
 from apps.analysis.questionnaire import Answers
-from apps.analysis.tables import AXES, TargetRow
+from apps.analysis.tables import AXES, TargetRow, TrialCount
+from common.vocabulary import MODES as ALL_MODES
+from common.vocabulary import PAPER_MODES
+from daemon.session.schedule import MODE_TITLES
 
-MODES = ("joystick", "body", "dual")
+MODES = PAPER_MODES
 MODE_PAIRS = (("joystick", "body"), ("joystick", "dual"), ("body", "dual"))
+COMPARISONS = ("mann-whitney-u", "fisher-exact")  # the tests that compare two samples
+MISSED_FAMILY = "modes, missed targets counted at their time shown"
+REACHED_FAMILY = "modes, targets reached"
 TBD_NAMES = ("tbd_x_m", "tbd_y_m", "tbd_z_m", "tbd_alpha_rad", "tbd_beta_rad", "tbd_gamma_rad")
 TEST_COLUMNS = (
     "family", "quantity", "test", "sample_a", "sample_b", "n_a", "n_b",
@@ -58,7 +73,18 @@ class TestResult:
     @property
     def mark(self) -> str:
         """The significance mark of a comparison (a normality test is no difference: none)."""
-        return significance_mark(self.p_corrected) if self.test == "mann-whitney-u" else ""
+        return significance_mark(self.p_corrected) if self.test in COMPARISONS else ""
+
+
+def modes_present(modes: Sequence[str]) -> tuple[str, ...]:
+    """The control modes among ``modes``, in the vocabulary's order (the paper's three first)."""
+    present = set(modes)
+    return tuple(mode for mode in ALL_MODES if mode in present)
+
+
+def mode_pairs(modes: Sequence[str]) -> list[tuple[str, str]]:
+    """Every pair of the modes present, in order: for the paper's three, :data:`MODE_PAIRS`."""
+    return list(itertools.combinations(modes_present(modes), 2))
 
 
 def significance_mark(p: float) -> str:
@@ -128,13 +154,44 @@ def trial_pairs(trial_names: Sequence[str]) -> tuple[list[tuple[str, str]], list
     learning = [(names[0], later) for names in ordered.values() for later in names[1:]]
     final = []
     if "Joystick" in ordered:
-        final = [(ordered[m][-1], ordered["Joystick"][-1]) for m in ("Body", "Dual") if m in ordered]
+        others = [MODE_TITLES[mode] for mode in ALL_MODES if mode != "joystick"]
+        final = [(ordered[m][-1], ordered["Joystick"][-1]) for m in others if m in ordered]
     return learning, final
 
 
-def paper_tests(rows: Sequence[TargetRow], answers: Sequence[Answers]) -> list[TestResult]:
-    """Every test of the paper on these targets and questionnaires (see the module docstring)."""
+def reached_tests(counts: Sequence[TrialCount]) -> list[TestResult]:
+    """Fisher's exact test on the targets reached and missed of each pair of modes, two-sided,
+    Bonferroni-corrected as :func:`compare` (statistic: the odds ratio of reaching)."""
+    totals: dict[str, list[int]] = {}
+    for count in counts:
+        total = totals.setdefault(count.mode, [0, 0])
+        total[0] += count.reached
+        total[1] += count.missed
+    pairs = mode_pairs(list(totals))
+    uses = Counter(name for pair in pairs for name in pair)
+    out = []
+    for a, b in pairs:
+        table = [totals[a], totals[b]]
+        result = stats.fisher_exact(table, alternative="two-sided")
+        statistic, p = float(result.statistic), float(result.pvalue)
+        correction = max(uses[a], uses[b])
+        n_a, n_b = sum(totals[a]), sum(totals[b])
+        out.append(
+            TestResult(
+                REACHED_FAMILY, "reached", "fisher-exact", a, b, n_a, n_b, statistic, p, correction,
+                min(1.0, p * correction),
+            )
+        )  # fmt: skip
+    return out
+
+
+def paper_tests(
+    rows: Sequence[TargetRow], answers: Sequence[Answers], counts: Sequence[TrialCount] = ()
+) -> list[TestResult]:
+    """Every test of the paper on these targets and questionnaires, for the modes present, and when
+    ``counts`` has missed targets the two families of those (see the module docstring)."""
     out: list[TestResult] = []
+    pairs = mode_pairs([row.mode for row in rows])
 
     def both(
         family: str, quantity: str, samples: dict[str, FloatArray], pairs: Sequence[tuple[str, str]]
@@ -144,26 +201,36 @@ def paper_tests(rows: Sequence[TargetRow], answers: Sequence[Answers]) -> list[T
         out.extend(compare(family, quantity, samples, pairs))
 
     times = [row.completion_time_s for row in rows]
-    both("modes", "completion_time_s", _by(rows, "mode", times), MODE_PAIRS)
+    both("modes", "completion_time_s", _by(rows, "mode", times), pairs)
     for k, name in enumerate(TBD_NAMES):
-        both("modes", name, _by(rows, "mode", [row.tbd[k] for row in rows]), MODE_PAIRS)
+        both("modes", name, _by(rows, "mode", [row.tbd[k] for row in rows]), pairs)
+    answer_pairs = mode_pairs([entry.mode for entry in answers])
     for q in range(6):
         samples: dict[str, list[float]] = {}
         for entry in answers:
             samples.setdefault(entry.mode, []).append(float(entry.answers[q]))
-        both("modes", f"q{q + 1}", {m: np.array(v) for m, v in samples.items()}, MODE_PAIRS)
+        both("modes", f"q{q + 1}", {m: np.array(v) for m, v in samples.items()}, answer_pairs)
     per_trial = _by(rows, "trial", times)
     learning, final = trial_pairs(list(per_trial))
     both("first against later trials", "completion_time_s", per_trial, learning)
     both("last trials against the last joystick trial", "completion_time_s", per_trial, final)
-    dual_trials = sorted(
-        (name for name in per_trial if name.startswith("Dual ")), key=lambda n: int(n.split()[-1])
-    )
-    if len(dual_trials) >= 2:
-        first_last = [(dual_trials[0], dual_trials[-1])]
-        for k, axis in enumerate(AXES):
-            usage = _by(rows, "trial", [row.b_tf[k] for row in rows])
-            both("body usage, first against last dual trial", f"b_{axis}", usage, first_last)
+    for mode in ("dual", "mixed"):
+        prefix = f"{MODE_TITLES[mode]} "
+        mode_trials = sorted(
+            (name for name in per_trial if name.startswith(prefix)), key=lambda n: int(n.split()[-1])
+        )
+        if len(mode_trials) >= 2:
+            first_last = [(mode_trials[0], mode_trials[-1])]
+            for k, axis in enumerate(AXES):
+                usage = _by(rows, "trial", [row.b_tf[k] for row in rows])
+                both(f"body usage, first against last {mode} trial", f"b_{axis}", usage, first_last)
+    if any(count.missed for count in counts):
+        with_missed = _by(rows, "mode", times)
+        for count in counts:
+            extra = np.array(count.missed_shown_s)
+            with_missed[count.mode] = np.concatenate([with_missed.get(count.mode, np.empty(0)), extra])
+        both(MISSED_FAMILY, "completion_time_s", with_missed, mode_pairs(list(with_missed)))
+        out.extend(reached_tests(counts))
     return out
 
 

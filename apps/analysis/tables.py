@@ -1,8 +1,11 @@
 """Per-target and per-trial metrics as rows, and the CSV files people re-plot from.
 
-``targets.csv`` has exactly the columns of :data:`TARGET_COLUMNS` (b and j at tf in dual trials only,
-empty where the 2 cm rule leaves the axis out, and elsewhere); ``trials.csv`` one row per trial of
-each participant; ``curves.csv`` the median and quartile curves of b(t) and j(t) per axis.
+``targets.csv`` has exactly the columns of :data:`TARGET_COLUMNS` (b and j at tf in the trials where
+two inputs act, dual and mixed, empty where the 2 cm rule leaves the axis out, and elsewhere);
+``trials.csv`` one row per trial of each participant; ``curves.csv`` the median and quartile curves
+of b(t) and j(t) per axis (dual mode; ``curves_mixed.csv`` the same in mixed mode). The targets missed
+(a session's ``target_time_limit_s``) have no row: :class:`TrialCount` counts them, per trial
+(``reached.csv``).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from apps.analysis.metrics import (
     FloatArray,
     completion_time_s,
     control_distribution,
+    mixed_control_distribution,
     normalised_time,
     total_body_displacement,
 )
@@ -35,6 +39,7 @@ TRIAL_COLUMNS = (
     "participant", "trial", "mode", "targets", "completion_time_median_s", "completion_time_q1_s",
     "completion_time_q3_s", "body_usage_x", "body_usage_y", "body_usage_z",
 )  # fmt: skip
+REACHED_COLUMNS = ("participant", "trial", "mode", "targets", "reached", "missed")
 CURVE_COLUMNS = ("normalised_time", "axis", "b_median", "b_q1", "b_q3", "j_median", "j_q1", "j_q3", "targets")
 AXES = ("x", "y", "z")
 CURVE_GRID = np.linspace(0.0, 1.0, CURVE_POINTS)
@@ -42,8 +47,8 @@ CURVE_GRID = np.linspace(0.0, 1.0, CURVE_POINTS)
 
 @dataclass(frozen=True, slots=True)
 class TargetRow:
-    """The metrics of one target; ``b_tf``/``j_tf`` NaN outside dual trials and on left-out axes;
-    ``b_curve``/``j_curve`` (CURVE_POINTS, 3) on the normalised-time grid, None outside dual trials."""
+    """The metrics of one target; ``b_tf``/``j_tf`` NaN outside dual and mixed trials and on left-out
+    axes; ``b_curve``/``j_curve`` (CURVE_POINTS, 3) on the normalised-time grid, None outside them."""
 
     participant: str
     trial: str
@@ -71,10 +76,18 @@ def target_rows(participants: Iterable[ParticipantData]) -> list[TargetRow]:
                     target.body_quat_xyzw[-1],
                 )
                 b_tf, j_tf, b_curve, j_curve = nan3, nan3, None, None
-                if trial.mode == "dual" and np.all(np.isfinite(target.body_quat_xyzw[0])):
-                    b, j, _ = control_distribution(
-                        target.body_quat_xyzw[0], target.link_in_body, target.desired_in_world
-                    )
+                shares = None
+                if np.all(np.isfinite(target.body_quat_xyzw[0])):
+                    if trial.mode == "dual":
+                        shares = control_distribution(
+                            target.body_quat_xyzw[0], target.link_in_body, target.desired_in_world
+                        )
+                    elif trial.mode == "mixed" and target.joystick_travel_in_world is not None:
+                        shares = mixed_control_distribution(
+                            target.body_quat_xyzw[0], target.joystick_travel_in_world, target.desired_in_world
+                        )
+                if shares is not None:
+                    b, j, _ = shares
                     b_tf, j_tf = b[-1], j[-1]
                     s = normalised_time(target.t_s, target.t0_s, target.tf_s)
                     b_curve = np.column_stack([np.interp(CURVE_GRID, s, b[:, k]) for k in range(3)])
@@ -94,6 +107,31 @@ def target_rows(participants: Iterable[ParticipantData]) -> list[TargetRow]:
                     )
                 )
     return rows
+
+
+@dataclass(frozen=True, slots=True)
+class TrialCount:
+    """One participant's trial: its targets validated and missed, and how long each missed one was
+    shown [s] (the session's ``target_time_limit_s``)."""
+
+    participant: str
+    trial: str
+    mode: str
+    reached: int
+    missed_shown_s: tuple[float, ...]
+
+    @property
+    def missed(self) -> int:
+        return len(self.missed_shown_s)
+
+
+def trial_counts(participants: Iterable[ParticipantData]) -> list[TrialCount]:
+    """Every counted trial's targets reached and missed."""
+    return [
+        TrialCount(data.participant, trial.trial_name, trial.mode, len(trial.targets), tuple(trial.missed_s))
+        for data in participants
+        for trial in data.trials
+    ]
 
 
 def _cell(value: float) -> str:
@@ -120,6 +158,15 @@ def write_targets(path: Path, rows: Sequence[TargetRow]) -> Path:
             + [_cell(v) for v in row.j_tf]
             for row in rows
         ),
+    )
+
+
+def write_reached(path: Path, counts: Sequence[TrialCount]) -> Path:
+    """``reached.csv``: per participant and trial, its targets, those reached and those missed."""
+    return _write(
+        path,
+        REACHED_COLUMNS,
+        ([c.participant, c.trial, c.mode, c.reached + c.missed, c.reached, c.missed] for c in counts),
     )
 
 

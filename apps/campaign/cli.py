@@ -1,10 +1,11 @@
 """``bodylink campaign --participants N --out DIR [--seed S] [--jobs J] [--sphere-targets K]``.
 
-(and ``--config BASE``). N simulated participants (default 14), each a whole study session on the
-simulated clock, in parallel on J processes (default: every core), then ``bodylink analyze`` of their
-sessions into DIR
-(see :mod:`apps.campaign.run` for the folder's layout). Exit status 0; 1 when a session failed; 2
-for bad arguments or a folder that holds a campaign already.
+(and ``--config BASE``, ``--schedule paper|extended|MODE,MODE,...``, ``--mobility default|limited``,
+``--target-time-limit S``: :mod:`apps.campaign.profiles`). N simulated participants (default 14),
+each a whole study session on the simulated clock, in parallel on J processes (default: every core),
+then ``bodylink analyze`` of their sessions into DIR (see :mod:`apps.campaign.run` for the folder's
+layout). Exit status 0; 1 when a session failed; 2 for bad arguments or a folder that holds a
+campaign already.
 """
 
 from __future__ import annotations
@@ -32,6 +33,19 @@ def add_parsers(commands: Any) -> None:
         help="sphere points per trial: 2x targets (default: the config's, 15: the paper's 30 targets)",
     )
     parser.add_argument("--config", help="base YAML config for every participant (default: the defaults)")
+    parser.add_argument(
+        "--schedule",
+        help="paper (the seven trials), extended (one trial of each of the five modes) or modes separated "
+        "by commas (default: the config's, the paper's)",
+    )
+    parser.add_argument(
+        "--mobility", default="default", help="the participants' mobility profile: default or limited"
+    )
+    parser.add_argument(
+        "--target-time-limit",
+        type=float,
+        help="a target not validated this long is missed [s] (default: the profile's; limited: 20)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -39,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``bodylink campaign``; returns the exit status."""
     from apps.analysis.questionnaire import QuestionnaireError
     from apps.analysis.recording import RecordingReadError
+    from apps.campaign.profiles import ProfileError, mobility_overrides, schedule_modes
     from apps.campaign.run import CampaignError, campaign
 
     if args.participants < 1 or (args.jobs is not None and args.jobs < 1):
@@ -46,6 +61,15 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_ARGUMENTS
     if args.sphere_targets is not None and args.sphere_targets < 1:
         print("bodylink: --sphere-targets must be at least 1", file=sys.stderr)
+        return EXIT_ARGUMENTS
+    if args.target_time_limit is not None and not 0.0 < args.target_time_limit <= 3600.0:
+        print("bodylink: --target-time-limit must be in (0, 3600] s", file=sys.stderr)
+        return EXIT_ARGUMENTS
+    try:
+        schedule = None if args.schedule is None else schedule_modes(args.schedule)
+        mobility_overrides(args.mobility)
+    except ProfileError as error:
+        print(f"bodylink: {error}", file=sys.stderr)
         return EXIT_ARGUMENTS
     try:
         result = campaign(
@@ -56,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
             args.sphere_targets,
             args.config,
             not args.no_progress,
+            schedule,
+            args.mobility,
+            args.target_time_limit,
         )
     except CampaignError as error:
         print(f"bodylink: {error}", file=sys.stderr)

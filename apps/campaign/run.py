@@ -1,7 +1,8 @@
 """``bodylink campaign``: the study in silico, N simulated participants, then the analysis.
 
 Each participant is a whole study session (``bodylink session start --clock sim``: familiarisation,
-the seven trials, rests; :mod:`apps.session_cli`), run in a process of its own (a pool of ``jobs``
+the schedule's trials, the paper's seven by default, rests; :mod:`apps.session_cli`), with the
+campaign's mobility profile (:mod:`apps.campaign.profiles`), run in a process of its own (a pool of ``jobs``
 processes, one fresh process per participant), its parameters and traits in its config (so its
 recordings hold them, and a resumed session is the same participant). The campaign folder holds::
 
@@ -21,6 +22,7 @@ import multiprocessing
 import os
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +34,7 @@ from apps.analysis.analyze import Analysis, analyze
 from apps.analysis.questionnaire import write_questionnaires
 from apps.campaign.answers import simulated_answers
 from apps.campaign.population import SimulatedParticipant, draw_population
+from apps.campaign.profiles import mobility_overrides
 
 BASE_OVERRIDES: dict[str, Any] = {"zenoh": {"enabled": False}}  # parallel daemons: no shared port
 
@@ -87,12 +90,19 @@ def campaign(
     sphere_targets: int | None = None,
     base_config: str | Path | None = None,
     progress: bool = True,
+    schedule: Sequence[str] | None = None,
+    mobility: str = "default",
+    target_time_limit_s: float | None = None,
 ) -> Analysis:
     """Run ``count`` simulated sessions on ``jobs`` processes (None: every core), then analyse them.
 
     Args:
         sphere_targets: targets per trial are twice this (None: the config's, 15: the paper's 30).
         base_config: a YAML config the participants' keys are merged over (None: the defaults).
+        schedule: the trials' modes (None: the config's, the paper's by default).
+        mobility: a mobility profile of :mod:`apps.campaign.profiles`, merged over the base config
+            (the participants' own keys go over it).
+        target_time_limit_s: ``session.target_time_limit_s`` [s] (None: the config's or profile's).
 
     Raises:
         CampaignError: the folder holds a campaign already, or a session failed.
@@ -103,9 +113,13 @@ def campaign(
     base: dict[str, Any] = {}
     if base_config is not None:
         base = yaml.safe_load(Path(base_config).read_text(encoding="utf-8")) or {}
-    base = _merge(base, BASE_OVERRIDES)
+    base = _merge(_merge(base, BASE_OVERRIDES), mobility_overrides(mobility))
     if sphere_targets is not None:
         base = _merge(base, {"task": {"sphere_targets": sphere_targets}})
+    if schedule is not None:
+        base = _merge(base, {"session": {"schedule": list(schedule)}})
+    if target_time_limit_s is not None:
+        base = _merge(base, {"session": {"target_time_limit_s": target_time_limit_s}})
     for sub in ("configs", "sessions"):
         (folder / sub).mkdir(parents=True, exist_ok=True)
     population = draw_population(count, seed)
@@ -115,7 +129,9 @@ def campaign(
     jobs_list = []
     for p in population:
         config_path = folder / "configs" / f"{p.participant}.yaml"
-        header = f"# bodylink campaign (seed {seed}): simulated participant {p.participant}\n"
+        header = (
+            f"# bodylink campaign (seed {seed}, mobility {mobility}): simulated participant {p.participant}\n"
+        )
         text = yaml.safe_dump(_merge(base, p.config_overrides()), sort_keys=False)
         config_path.write_text(header + text, encoding="utf-8")
         session_dir = folder / "sessions" / p.participant

@@ -14,8 +14,10 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from common.config_base import StrictModel
+from common.vocabulary import ControlMode
 
-SessionMode = Literal["joystick", "body", "dual"]
+SessionMode = ControlMode
+"""A trial's control mode: any of ``common.vocabulary.MODES`` (the paper's three, ``mixed``, ``bubble``)."""
 PAPER_SCHEDULE: tuple[SessionMode, ...] = ("joystick", "body", "dual", "joystick", "body", "dual", "joystick")
 """The paper's seven trials: Joystick 1, Body 1, Dual 1, Joystick 2, Body 2, Dual 2, Joystick 3."""
 SphereCenter = Literal["first_trial_arm", "each_trial_arm"]
@@ -58,6 +60,8 @@ class SessionConfig(StrictModel):
             gain [s].
         simulated_gain_index: the gain the simulated participant keeps; null: a seeded choice
             (``simulated_operator.seed``).
+        target_time_limit_s: a target shown this long without being validated is missed and the
+            next one appears [s]; null (the default, the paper's): a target waits until it is reached.
     """
 
     schedule: tuple[SessionMode, ...] = Field(
@@ -79,6 +83,9 @@ class SessionConfig(StrictModel):
     )
     simulated_gain_index: int | None = Field(
         None, ge=0, description="the gain the simulated participant keeps; null: a seeded choice"
+    )
+    target_time_limit_s: float | None = Field(
+        None, gt=0.0, le=3600.0, description="a target not validated this long is missed [s]; null: no limit"
     )
 
     @model_validator(mode="after")

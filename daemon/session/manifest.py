@@ -58,6 +58,7 @@ class Attempt(_Model):
     start_s: float = Field(description="daemon time of its start in that recording [s]")
     end_s: float | None = Field(None, description="daemon time of its end [s]; null while running")
     targets_reached: int = Field(0, ge=0, description="targets validated")
+    targets_missed: int = Field(0, ge=0, description="targets given up (session.target_time_limit_s)")
     redo: bool = Field(False, description="started by the experimenter's redo of a finished trial")
 
 

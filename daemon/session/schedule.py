@@ -1,7 +1,8 @@
 """The session's schedule: the trials in order, each with its control mode and its name.
 
 A trial's name is its mode and its rank among the trials of that mode, as in the paper: the
-default schedule is Joystick 1, Body 1, Dual 1, Joystick 2, Body 2, Dual 2, Joystick 3.
+default schedule is Joystick 1, Body 1, Dual 1, Joystick 2, Body 2, Dual 2, Joystick 3. The modes
+beyond the paper are named the same way: Mixed 1, Bubble 1.
 """
 
 from __future__ import annotations
@@ -9,9 +10,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from common.vocabulary import MODES
 from daemon.config.session import SessionMode
 
-MODE_TITLES: dict[str, str] = {"joystick": "Joystick", "body": "Body", "dual": "Dual"}
+MODE_TITLES: dict[str, str] = {mode: mode.capitalize() for mode in MODES}
+"""A trial name's first word per mode: "Joystick", "Body", "Dual", "Mixed", "Bubble"."""
 
 
 @dataclass(frozen=True, slots=True)

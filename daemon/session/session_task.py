@@ -12,7 +12,9 @@ Phases: familiarisation -> rest -> trial -> rest -> ... -> done.
   manifest, and ``next`` goes on with the schedule.
 - **trial**: at its start the trial's mode is set; its targets appear at the participant's arm
   (the link is shaped there, by the arm's anchor, and stays fixed) or at once, with a re-shaped link,
-  when the participant is armed already. The targets are centred per ``session.sphere_center``. The
+  when the participant is armed already. The targets are centred per ``session.sphere_center``. With
+  ``session.target_time_limit_s``, a target not validated within it is missed (``target: missed K
+  after X s``) and the next one appears (:mod:`daemon.session.missable_trial`). The
   trial's end is a controlled stop (``trial_done``), then rest. ``abort`` stops (``trial_aborted``):
   the trial is to run again (unless it was a redo, see rest).
 - **done**: every trial complete (:attr:`SessionTask.done`: the daemon run ends). The session is
@@ -37,6 +39,7 @@ from pydantic import ValidationError
 from common.reasons import StopReason
 from daemon.config.models import Config
 from daemon.session.manifest import Attempt, Manifest, ManifestError, TrialEntry
+from daemon.session.missable_trial import MissableTrial
 from daemon.task.targets import trial_targets
 from daemon.task.task import EventSink, TaskControl, TaskView
 from daemon.task.trial import TargetResult, Trial
@@ -98,7 +101,7 @@ class SessionTask:
         )
         self._phase: Phase = "starting"
         self._trial_index: int | None = None
-        self._trial: Trial | None = None
+        self._trial: MissableTrial | None = None
         self._shown: int | None = None
         self._last_effector: np.ndarray | None = None
         self.last_message: SessionMessage | None = None
@@ -160,7 +163,16 @@ class SessionTask:
             return None
         reached = trial.update(view.t_s, view.effector_position_in_world)
         entry = self._entry()
-        if reached is not None:
+        limit_s = self.config.session.target_time_limit_s
+        if reached is None and trial.overdue(view.t_s, limit_s):
+            missed = trial.miss(view.t_s)
+            entry.attempts[-1].targets_missed += 1
+            self._event("target", f"missed {missed.index} after {limit_s:.3f} s ({entry.name})", view.t_s)
+            if trial.done:
+                self._finish_trial(view.t_s, control)
+                return None
+            self._changed()
+        elif reached is not None:
             entry.attempts[-1].targets_reached += 1
             self._event(
                 "target",
@@ -294,7 +306,7 @@ class SessionTask:
             manifest.sphere_center_in_world_m = (float(position[0]), float(position[1]), float(position[2]))
         center = np.array(manifest.sphere_center_in_world_m)
         targets = trial_targets(center, task.sphere_radius_m, task.sphere_targets)
-        self._trial = Trial(targets, task.tolerance_m, task.dwell_s)
+        self._trial = MissableTrial(targets, task.tolerance_m, task.dwell_s)
         self._shown = None
         x, y, z = manifest.sphere_center_in_world_m
         self._event(
@@ -310,8 +322,11 @@ class SessionTask:
         entry.end_attempt("complete", now_s)
         self.manifest.last_finished = entry.index
         control.stop(StopReason.TRIAL_DONE)
+        missed = f", {attempt.targets_missed} missed" if attempt.targets_missed else ""
         self._event(
-            "trial", f"end {entry.index} {entry.name}: {attempt.targets_reached} targets, complete", now_s
+            "trial",
+            f"end {entry.index} {entry.name}: {attempt.targets_reached} targets{missed}, complete",
+            now_s,
         )
         self._phase, self._trial_index = ("done" if self.manifest.done else "rest"), None
         if self._phase == "done":
