@@ -2,6 +2,11 @@
 
 The paper lets every participant choose the sensitivity (the speed at full deflection); a deadband
 keeps the resting device at exactly zero; the device axes are mapped to W by a signed permutation.
+
+The cap's rotations (``control.orientation.source: joystick``) go through the same deadband and the
+same signed permutation, with their own gain [rad/s at full twist]: a twist about the device axis
+that a push moves along ``+y`` of W turns the effector about ``+y`` of W
+(:func:`joystick_angular_velocity_in_world`).
 """
 
 from __future__ import annotations
@@ -109,7 +114,27 @@ def joystick_velocity_from_floats(
         deflection: the three device axes' deflections (finite) [full scale].
         mapping: the deadband, gain [m/s] and axes.
     """
-    deadband = mapping.deadband
+    return _mapped_from_floats(deflection, mapping.deadband, mapping.axes_in_world, mapping.gain_m_s)
+
+
+def joystick_angular_velocity_in_world(
+    rotation_deflection: Sequence[float], mapping: JoystickMappingConfig, gain_rad_s: float
+) -> tuple[float, float, float]:
+    """Angular velocity of the desired orientation in W [rad/s] for the cap's rotation deflection
+    (right-handed about the device axes, about -1..1): the translation's deadband and axes, and
+    ``gain_rad_s`` (``control.orientation.joystick_gain_rad_s``) at full twist.
+
+    Args:
+        rotation_deflection: the three device axes' rotation deflections (finite) [full scale].
+        mapping: the deadband and axes (its translation gain is not used).
+        gain_rad_s: angular speed at full twist [rad/s].
+    """
+    return _mapped_from_floats(rotation_deflection, mapping.deadband, mapping.axes_in_world, gain_rad_s)
+
+
+def _mapped_from_floats(
+    deflection: Sequence[float], deadband: float, axes_in_world: tuple[str, str, str], gain: float
+) -> tuple[float, float, float]:
     scale = 1.0 - deadband
     shaped: list[float] = []
     for value in deflection:
@@ -119,8 +144,7 @@ def joystick_velocity_from_floats(
         sign = 1.0 if clipped > 0.0 else -1.0 if clipped < 0.0 else 0.0
         shaped.append(sign * magnitude)
     s0, s1, s2 = shaped
-    gain = mapping.gain_m_s
-    r0, r1, r2 = _axes_rows(mapping.axes_in_world)
+    r0, r1, r2 = _axes_rows(axes_in_world)
     return (
         gain * (0.0 + r0[0] * s0 + r0[1] * s1 + r0[2] * s2),
         gain * (0.0 + r1[0] * s0 + r1[1] * s1 + r1[2] * s2),

@@ -7,7 +7,8 @@ JSON message (UTF-8); the daemon's ``zenoh`` input adapter (``adapters.bridge``)
 - :class:`BodySampleMessage`: a body pose, already in the world frame W (the bridge's adapter has
   applied its device's axes and the registration from the bridge's config).
 - :class:`JoystickSampleMessage`: a joystick deflection in the device's own axes (the daemon maps
-  them to W with its ``inputs.joystick_mapping``).
+  them to W with its ``inputs.joystick_mapping``), and optionally its rotations about those axes
+  (``rotation_deflection``; absent or null: none, as from a bridge that predates them).
 
 Time: ``t_sender_s`` is the bridge's monotonic clock when its adapter received the sample [s]. The
 two machines' clocks are unrelated, so the daemon stamps every message on receipt and uses
@@ -105,15 +106,22 @@ class JoystickSampleMessage(InboundMessage):
         default=(), max_length=MAX_BUTTONS, description="pressed state of each button, device order"
     )
     health: Health = None
+    rotation_deflection: Vector3 | None = Field(
+        default=None,
+        description="right-handed rotation (twist) deflection about each device axis, unitless, nominally "
+        f"-1..1, at most {DEFLECTION_LIMIT}; null: the device reports none (zeros)",
+    )
 
     @model_validator(mode="after")
     def _deflection_is_sane(self) -> JoystickSampleMessage:
-        if any(abs(value) > DEFLECTION_LIMIT for value in self.deflection):
-            raise PydanticCustomError(
-                DropReason.OUT_OF_RANGE.value,
-                "deflection {deflection} is beyond {limit}",
-                {"field": "deflection", "deflection": list(self.deflection), "limit": DEFLECTION_LIMIT},
-            )
+        vectors = (("deflection", self.deflection), ("rotation_deflection", self.rotation_deflection))
+        for field, values in vectors:
+            if values is not None and any(abs(value) > DEFLECTION_LIMIT for value in values):
+                raise PydanticCustomError(
+                    DropReason.OUT_OF_RANGE.value,
+                    "{field} {deflection} is beyond {limit}",
+                    {"field": field, "deflection": list(values), "limit": DEFLECTION_LIMIT},
+                )
         return self
 
 

@@ -26,6 +26,7 @@ pytest.importorskip("pyspacemouse", reason="the spacemouse extra is not installe
 import pyspacemouse
 from kit.realtime import wait_until
 from kit.spacemouse_fakes import (
+    KERNEL_QUEUE_REPORTS,
     StandInHidBus,
     StandInHidDevice,
     button_report,
@@ -42,6 +43,7 @@ from adapters.spacemouse.device import SpaceMouseSource, create
 from adapters.spacemouse.devices import supported_models
 from adapters.spacemouse.discovery import physical_devices, usb_port_of
 from daemon.clock import SimulatedClock
+from daemon.config.models import Config
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -50,7 +52,12 @@ class Rig:
     """A stand-in bus with one Compact, a simulated clock and an adapter on them."""
 
     def __init__(
-        self, *, start_reader: bool, device: StandInHidDevice | None = None, **config: object
+        self,
+        *,
+        start_reader: bool,
+        device: StandInHidDevice | None = None,
+        daemon_config: Config | None = None,
+        **config: object,
     ) -> None:
         self.clock = SimulatedClock(start_s=100.0)
         self.device = device or StandInHidDevice()
@@ -58,7 +65,7 @@ class Rig:
         self.config = SpaceMouseConfig.model_validate(config)
         self.source = SpaceMouseSource(
             self.config,
-            AdapterContext(now_s=self.clock.now),
+            AdapterContext(now_s=self.clock.now, config=daemon_config),
             enumerate_hid=self.bus.enumerate,
             port_of=self.bus.port_of,
             start_reader=start_reader,
@@ -126,14 +133,59 @@ def test_both_buttons_are_exposed(rig: Rig, left: bool, right: bool, expected: t
     assert_allclose(sample.deflection, [0.1, 0.0, 0.0])  # a button report leaves the translation alone
 
 
-def test_rotation_is_ignored_but_refreshes_the_stamp(rig: Rig) -> None:
+def test_rotation_report_gives_right_handed_turns_about_the_hid_z_up_axes(rig: Rig) -> None:
+    # Raw HID (z down, y toward the user): Rx, Ry, Rz. HID_Z_UP: roll about +x, pitch about +y (away),
+    # yaw about +z (up), so the raw Ry and Rz change sign, as the y and z translations do.
     rig.send_and_drain(translation_report(0, 0, -175))
     rig.clock.advance(0.008)
-    rig.send_and_drain(rotation_report(300, -300, 300))
+    rig.send_and_drain(rotation_report(350, 175, -70))
     sample = rig.source.latest(rig.now())
     assert sample is not None
-    assert_allclose(sample.deflection, [0.0, 0.0, 0.5])
-    assert sample.receive_time_s == rig.now()
+    assert_allclose(sample.rotation_deflection, [1.0, -0.5, 0.2])
+    assert_allclose(sample.deflection, [0.0, 0.0, 0.5])  # a rotation report leaves the translation alone
+    assert sample.receive_time_s == rig.now()  # and refreshes the stamp
+    assert not sample.rotation_deflection.flags.writeable  # shared by every reader of the mailbox
+
+
+def test_a_translation_report_leaves_the_rotation_alone_and_rotations_clip(rig: Rig) -> None:
+    rig.send_and_drain(rotation_report(-700, 0, 35))
+    rig.send_and_drain(translation_report(35, 0, 0))
+    sample = rig.source.latest(rig.now())
+    assert sample is not None
+    assert_allclose(sample.rotation_deflection, [-1.0, 0.0, -0.1])
+    assert_allclose(sample.deflection, [0.1, 0.0, 0.0])
+
+
+def test_after_an_overrun_the_rotation_is_zero_until_its_own_report() -> None:
+    rig = Rig(start_reader=False)
+    rig.source.open()
+    rig.send_and_drain(rotation_report(175, 0, 0), translation_report(35, 0, 0))
+    rig.send_and_drain(*[rotation_report(350, 0, 0)] * (KERNEL_QUEUE_REPORTS + 5))  # a stall: a full queue
+    assert rig.source.overruns == 1
+    rig.send_and_drain(translation_report(70, 0, 0))  # the translation is trusted again, not the rotation
+    sample = rig.source.latest(rig.now())
+    assert sample is not None
+    assert_allclose(sample.deflection, [0.2, 0.0, 0.0])
+    assert_allclose(sample.rotation_deflection, [0.0, 0.0, 0.0])
+    rig.send_and_drain(rotation_report(-35, 0, 0))
+    sample = rig.source.latest(rig.now())
+    assert sample is not None
+    assert_allclose(sample.rotation_deflection, [-0.1, 0.0, 0.0])
+    rig.source.close()
+
+
+@pytest.mark.parametrize(("source", "stuck"), [("joystick", "stuck"), ("held", None), ("body", None)])
+def test_a_held_twist_not_refreshed_is_stuck_only_where_rotations_drive(
+    source: str, stuck: str | None
+) -> None:
+    config = Config.model_validate({"control": {"orientation": {"source": source}}})
+    rig = Rig(start_reader=False, daemon_config=config)
+    rig.source.open()
+    rig.send_and_drain(rotation_report(0, 0, 200))
+    rig.clock.advance(rig.config.stuck_timeout_s + 0.01)
+    rig.source.poll_once()
+    assert rig.source.health(rig.now()) == stuck
+    rig.source.close()
 
 
 @settings(max_examples=60, deadline=None)

@@ -25,7 +25,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
-from adapters.base import AdapterInitError, JoystickSample, LatestValue, PoseSample
+from adapters.base import NO_ROTATION, AdapterInitError, JoystickSample, LatestValue, PoseSample
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
 from adapters.registry import AdapterContext
 from adapters.zenoh_input import DropLog, daemon_session, payload_callback, undeclare_quietly
@@ -218,10 +218,12 @@ class BridgedJoystickSource(_BridgedInput[JoystickSample]):
 
     def _parse(self, payload: bytes, receive_time_s: float) -> _Received[JoystickSample]:
         message = decode_joystick_sample(payload)
+        rotation = message.rotation_deflection
         sample = JoystickSample(
             deflection=np.array(message.deflection, dtype=np.float64),
             buttons=message.buttons,
             receive_time_s=receive_time_s,
+            rotation_deflection=NO_ROTATION if rotation is None else np.array(rotation, dtype=np.float64),
         )
         return _Received(sample, message.health, sample)
 

@@ -1,4 +1,4 @@
-"""The 3Dconnexion SpaceMouse as a :class:`~adapters.base.JoystickSource` (translations only).
+"""The 3Dconnexion SpaceMouse as a :class:`~adapters.base.JoystickSource` (translations and rotations).
 
 Reports are parsed by ``pyspacemouse``'s own ``SpaceMouseDevice`` over an ``easyhid`` HID device,
 with the adapter's device models (:mod:`adapters.spacemouse.devices`: pyspacemouse's axes, buttons
@@ -17,7 +17,11 @@ SpaceMouse at rest, or one switched off, out of range or on another interface, a
 
 Axes: the deflection is in the device's own axes, ``AxisConvention.HID_Z_UP``: right-handed, +x to
 the right, +y away from the user (forward), +z up (pulling the cap), each raw int16 / 350, clipped
-to -1..1. The daemon maps these axes to W and applies gain and deadband.
+to -1..1. The rotations (``JoystickSample.rotation_deflection``) are pyspacemouse's roll, pitch and yaw
+in the same convention: right-handed turns of the cap about +x, +y and +z (yaw positive
+counter-clockwise seen from above), each raw int16 / 350, clipped to -1..1; the Compact sends them in
+report 2, a Wireless or a Pro in report 1 with the translation. The daemon maps these axes to W and
+applies gain and deadband (rotations: only with ``control.orientation.source: joystick``).
 
 Timing: ``pyspacemouse``'s ``read()`` parses at most one HID report per call, so the reader thread
 drains each queue until it is empty, every ``poll_interval_s``. A drain that read data reports
@@ -29,12 +33,15 @@ A full kernel queue: Linux hidraw queues at most :data:`HIDRAW_QUEUE_REPORTS` re
 and, when the queue is full, drops each new one. After a reader stall the queue therefore holds the
 oldest reports, not the newest: a drain that read that many publishes nothing. The translation is
 trusted again after the next translation report (report 1) read after the queue was emptied, the
-buttons after the next button report; meanwhile a new button state is published with the last
+rotation after the next report that carries it (zero until then), the buttons after the next button
+report; meanwhile a new button state is published with the last
 trusted deflection and its own old stamp (so a stop press still works while the value ages), and
 health says ``"overrun"`` while the untrusted value is not at rest.
 
 Rest: :func:`adapters.joystick_mapping.at_rest` with the mapping's deadband, the guard's own rule:
-a value inside the deadband that stops being refreshed is rest, not ``"stuck"``.
+a value inside the deadband that stops being refreshed is rest, not ``"stuck"``. The rotations count
+for rest, as in the guard, only when they drive the orientation (``control.orientation.source:
+joystick``).
 
 Unplug: on Linux hidraw, ``hid_read`` returns -1 once the device is gone, ``easyhid`` raises
 ``HIDException`` and ``pyspacemouse`` lets it through. The adapter closes the device, reports
@@ -60,6 +67,7 @@ from adapters.registry import AdapterContext
 from adapters.spacemouse.config import SpaceMouseConfig
 from adapters.spacemouse.devices import (
     BUTTON_REPORT_ID,
+    ROTATION_REPORT_ID,
     TRANSLATION_REPORT_ID,
     DeviceModel,
     supported_models,
@@ -178,6 +186,10 @@ class SpaceMouseSource:
             if daemon_config is not None
             else JoystickMappingConfig.model_fields["deadband"].default
         )
+        # The rotations are part of "at rest" only where they move the arm (the guard's rule).
+        self._rotations_count = (
+            daemon_config is not None and daemon_config.control.orientation.source == "joystick"
+        )
         self._readings: LatestValue[_Reading] = LatestValue()
         self._vendor: _Vendor | None = None
         self._models: dict[tuple[int, int], DeviceModel] = {}
@@ -187,6 +199,8 @@ class SpaceMouseSource:
         self._identity: DeviceIdentity | None = None
         self._model: DeviceModel | None = None
         self._buttons_untrusted = False
+        self._rotation_untrusted = False
+        self._rotation_report_id = ROTATION_REPORT_ID  # which report carries the rotations (per model)
         self._trusted: JoystickSample | None = None  # the last sample with a trusted translation
         self._waiting_logged = False
         # Shared with the control loop (latest, health): guarded by _lock.
@@ -279,12 +293,17 @@ class SpaceMouseSource:
         if not spoke and now_s - connected_at_s >= self._config.never_spoke_after_s:
             return Health.NEVER_SPOKE
         sample = self.latest(now_s)
-        moving = sample is not None and not at_rest(sample.deflection, self._deadband)
+        moving = sample is not None and not self._at_rest(sample)
         if untrusted and (sample is None or moving):
             return Health.OVERRUN
         if sample is not None and moving and now_s - sample.receive_time_s > self._config.stuck_timeout_s:
             return Health.STUCK
         return None
+
+    def _at_rest(self, sample: JoystickSample) -> bool:
+        if not at_rest(sample.deflection, self._deadband):
+            return False
+        return not self._rotations_count or at_rest(sample.rotation_deflection, self._deadband)
 
     @property
     def received(self) -> int:
@@ -385,6 +404,8 @@ class SpaceMouseSource:
                 self._translation_untrusted = False
         if BUTTON_REPORT_ID in drain.data_ids:
             self._buttons_untrusted = False
+        if self._rotation_report_id in drain.data_ids:
+            self._rotation_untrusted = False
         with self._lock:
             translation_untrusted = self._translation_untrusted
         state = drain.state
@@ -392,10 +413,21 @@ class SpaceMouseSource:
         if translation_untrusted:
             # Only a fresh button state goes out, with the last trusted value and its own stamp.
             if BUTTON_REPORT_ID in drain.data_ids and trusted is not None:
-                self._publish(trusted.deflection, _pressed(state.buttons), trusted.receive_time_s)
+                self._publish(
+                    trusted.deflection,
+                    _pressed(state.buttons),
+                    trusted.receive_time_s,
+                    trusted.rotation_deflection,
+                )
             return
         deflection = np.array([state.x, state.y, state.z], dtype=np.float64)
-        if not np.all(np.isfinite(deflection)):
+        # A rotation not reported since an overrun is unknown: zero until its report comes.
+        rotation = (
+            np.zeros(3)
+            if self._rotation_untrusted
+            else np.array([state.roll, state.pitch, state.yaw], dtype=np.float64)
+        )
+        if not (np.all(np.isfinite(deflection)) and np.all(np.isfinite(rotation))):
             self._count_dropped(DropReason.NON_FINITE)
             return
         if self._buttons_untrusted:
@@ -403,11 +435,14 @@ class SpaceMouseSource:
         else:
             buttons = _pressed(state.buttons)
         # Clipped: full deflection is about raw 350; anything beyond is not a faster request.
-        self._trusted = self._publish(np.clip(deflection, -1.0, 1.0), buttons, self._context.now_s())
+        self._trusted = self._publish(
+            np.clip(deflection, -1.0, 1.0), buttons, self._context.now_s(), np.clip(rotation, -1.0, 1.0)
+        )
 
     def _overrun(self, reports: int) -> None:
         self.overruns += 1
         self._buttons_untrusted = True
+        self._rotation_untrusted = True
         with self._lock:
             self._translation_untrusted = True
         self._count_dropped(DropReason.HIDRAW_QUEUE_FULL)
@@ -418,10 +453,19 @@ class SpaceMouseSource:
             HIDRAW_QUEUE_REPORTS,
         )
 
-    def _publish(self, deflection: Any, buttons: tuple[bool, ...], receive_time_s: float) -> JoystickSample:
+    def _publish(
+        self, deflection: Any, buttons: tuple[bool, ...], receive_time_s: float, rotation: Any
+    ) -> JoystickSample:
         deflection = np.array(deflection, dtype=np.float64)
         deflection.setflags(write=False)  # one sample is shared by every reader of the mailbox
-        sample = JoystickSample(deflection=deflection, buttons=buttons, receive_time_s=receive_time_s)
+        rotation = np.array(rotation, dtype=np.float64)
+        rotation.setflags(write=False)
+        sample = JoystickSample(
+            deflection=deflection,
+            buttons=buttons,
+            receive_time_s=receive_time_s,
+            rotation_deflection=rotation,
+        )
         with self._lock:
             epoch = self._epoch
         self._readings.put(_Reading(epoch, sample))
@@ -464,6 +508,8 @@ class SpaceMouseSource:
     def _attach(self, device: PhysicalDevice, listeners: list[Listener]) -> None:
         self._listeners = listeners
         self._model = device.model
+        self._rotation_report_id = _rotation_report_id(device.model)
+        self._rotation_untrusted = False
         # One interface: nothing to choose. Several: the first that sends a data report speaks.
         self._speaking = listeners[0] if len(listeners) == 1 else None
         remembered = self._identity.interface if self._identity is not None else None
@@ -539,6 +585,13 @@ class SpaceMouseSource:
             return
         self._attach(same[0], listeners)
         logger.warning("spacemouse reconnected: %s", self.device_description)
+
+
+def _rotation_report_id(model: DeviceModel) -> int:
+    """The report that carries the model's rotations: 2 on the Compact, 1 (with the translation) on a
+    Wireless or a Pro (pyspacemouse's table)."""
+    roll = model.info.mappings.get("roll")
+    return int(roll.channel) if roll is not None else ROTATION_REPORT_ID
 
 
 def _pressed(buttons: Sequence[object]) -> tuple[bool, ...]:

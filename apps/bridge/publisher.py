@@ -114,11 +114,14 @@ def sample_message(slot: str, sample: PoseSample | JoystickSample, health: str |
             health=_reason(health),
         )
     if slot == "joystick" and isinstance(sample, JoystickSample):
+        rotation = sample.rotation_deflection
         return JoystickSampleMessage(
             t_sender_s=float(sample.receive_time_s),
             deflection=_vector3(sample.deflection),
             buttons=tuple(bool(b) for b in sample.buttons),
             health=_reason(health),
+            # Only from a device that turns: a translation-only message stays as it was.
+            rotation_deflection=_vector3(rotation) if any(v != 0.0 for v in rotation) else None,
         )
     raise ValueError(f"a {type(sample).__name__} is not a {slot} sample")
 

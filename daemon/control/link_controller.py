@@ -14,6 +14,12 @@ it decides when that is and limits whatever it asks for (``daemon.limit``).
   with no body pose seen since the arm, is a zero command, its reason appended and kept in
   :attr:`LinkController.failure` for the pipeline to stop on);
 - :meth:`held_output` is what the display shows while not armed.
+
+The desired orientation is held from t0 (Eq. 2) unless ``control.orientation.source`` turns it
+(``daemon.control.orientation``): by the joystick's angular velocity (integrated each armed tick) or
+by the body's rotation since t0; either way it never leads the effector's by more than
+``control.orientation.lead_limit_deg``. Every re-anchoring (arm, reattach, mode switch) re-bases the
+body's t0 at the desired orientation of that moment, so the orientation never jumps.
 """
 
 from __future__ import annotations
@@ -24,10 +30,16 @@ import numpy as np
 
 from common.reasons import LimitReason, clamped_target
 from common.rotations import Mat3, RigidPose
-from common.vocabulary import ControlMode
+from common.vocabulary import ControlMode, OrientationSource
 from daemon.config.models import Config
 from daemon.control.allowed_space import AllowedSpace
 from daemon.control.keep_out_view import KeepOutView
+from daemon.control.orientation import (
+    OrientationView,
+    body_orientation,
+    joystick_orientation_step,
+    limit_lead,
+)
 from daemon.control.qp_servo import Failed, QpServo
 from daemon.control.resolved_rate import ServoLimits, resolved_rate
 from daemon.control.robot_model import RobotModel
@@ -74,6 +86,16 @@ class LinkController:
         )
         self._link: VirtualLink | None = None
         self._desired_rotation_in_world: Mat3 | None = None
+        orientation = control.orientation
+        self._orientation_source: OrientationSource = orientation.source
+        self._body_gain = orientation.body_gain
+        self._lead_limit_rad = orientation.lead_limit_rad
+        # Body source: R_E(t0) and R_body(t0), re-based at every re-anchoring (R_body(t0) at the first
+        # body pose after it).
+        self._orientation_t0_in_world: Mat3 | None = None
+        self._body_rotation_t0_in_world: Mat3 | None = None
+        self._angular_velocity_in_world = np.zeros(3)
+        self._lead_limited = False
         self._qp: QpServo | None = None
         if control.solver == "qp":
             if model is None:
@@ -86,6 +108,7 @@ class LinkController:
         """t0: the desired pose starts at the effector, orientation held from here on (Eq. 2)."""
         self._link = VirtualLink(self.mode, effector_pose_in_world.position, self._mode_parameters)
         self._desired_rotation_in_world = effector_pose_in_world.rotation.copy()
+        self._rebase_orientation()
         self._last_raw_rad_s = None
         if self._qp is not None:
             self._qp.reset()  # the warm start belongs to the motion before
@@ -95,11 +118,42 @@ class LinkController:
         self.mode = mode
         if self._link is not None:
             self._link.set_mode(mode)
+        self._rebase_orientation()
 
     def reattach(self) -> None:
         """Re-shape the link at the next step (a new t0), keeping the desired point."""
         if self._link is not None:
             self._link.reattach()
+        self._rebase_orientation()
+
+    def _rebase_orientation(self) -> None:
+        """A new t0 for the body source: the desired orientation now, the body's at its next pose."""
+        self._orientation_t0_in_world = self._desired_rotation_in_world
+        self._body_rotation_t0_in_world = None
+
+    def _turn_orientation(
+        self, frame: InputFrame, effector_rotation_in_world: Mat3, rotation: Mat3, dt_s: float
+    ) -> Mat3:
+        """This tick's desired orientation by the configured source (``held``: ``rotation`` itself)."""
+        source = self._orientation_source
+        self._lead_limited = False
+        if source == "held":
+            return rotation
+        if source == "joystick":
+            omega = frame.joystick_angular_velocity_in_world
+            self._angular_velocity_in_world = omega
+            turned = joystick_orientation_step(rotation, omega, dt_s)
+        else:
+            body = frame.body_pose_in_world
+            t0 = self._orientation_t0_in_world
+            if body is None or t0 is None:
+                return rotation  # no body pose this tick: held where it is
+            if self._body_rotation_t0_in_world is None:
+                self._body_rotation_t0_in_world = body.rotation.copy()
+            turned = body_orientation(t0, self._body_rotation_t0_in_world, body.rotation, self._body_gain)
+        turned, self._lead_limited = limit_lead(turned, effector_rotation_in_world, self._lead_limit_rad)
+        self._desired_rotation_in_world = turned
+        return turned
 
     def step(
         self,
@@ -121,6 +175,7 @@ class LinkController:
         link, rotation = self._link, self._desired_rotation_in_world
         if link is None or rotation is None:
             raise RuntimeError("LinkController.step before anchor(): arm first")
+        rotation = self._turn_orientation(frame, effector_pose_in_world.rotation, rotation, dt_s)
         link_output = link.step(frame.body_pose_in_world, frame.joystick_velocity_in_world, dt_s)
         if link_output.holding:
             reasons.append(LimitReason.LINK_HOLDING)
@@ -184,10 +239,21 @@ class LinkController:
             return None
         return self._qp.keep_out_view(joint_positions_rad, body_pose_in_world)
 
+    def orientation_view(self) -> OrientationView | None:
+        """What turns the desired orientation, for the state; None when it is held (the default)."""
+        rotation = self._desired_rotation_in_world
+        if self._orientation_source == "held" or rotation is None:
+            return None
+        return OrientationView(
+            self._orientation_source, rotation, self._angular_velocity_in_world, self._lead_limited
+        )
+
     def held_output(self, effector_position_in_world: np.ndarray, stopping: bool) -> LinkOutput:
         """Not armed. While stopping, the desired point shown is where the link was left; once
         stopped, it is the effector, where the next arm anchors the link (Eq. 2): no jump then."""
         zero = np.zeros(3)
+        self._angular_velocity_in_world = zero  # not armed: the joystick turns nothing
+        self._lead_limited = False
         link = self._link
         if link is None or not stopping:
             link_in_body = zero if link is None else link.link_in_body

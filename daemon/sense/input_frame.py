@@ -13,13 +13,17 @@ report stands is consumed unused, so the last *healthy* sample's age decides the
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
 
 from adapters.base import BodyPoseSource, JoystickSource, PoseSample
-from adapters.joystick_mapping import JoystickMappingConfig, joystick_velocity_from_floats
+from adapters.joystick_mapping import (
+    JoystickMappingConfig,
+    joystick_angular_velocity_in_world,
+    joystick_velocity_from_floats,
+)
 from common.reasons import DropReason, Health, InputProblem, Source, health_problem
 from common.rotations import RigidPose, Vec3, quat_to_matrix
 from daemon.config.safety import AgeLimits, SafetyConfig
@@ -72,6 +76,9 @@ class InputFrame:
             far (malformed packets and payloads), beside the guards' own rejections.
         body_last_drop_reason / joystick_last_drop_reason: why the source's most recent dropped
             message was dropped (see :class:`LastDropReason`), None while nothing was dropped.
+        joystick_angular_velocity_in_world: the cap's rotations as an angular velocity in W after
+            deadband and gain [rad/s]; zero unless usable and read (``control.orientation.source:
+            joystick``).
     """
 
     t_s: float
@@ -84,6 +91,7 @@ class InputFrame:
     joystick_adapter_dropped: int = 0
     body_last_drop_reason: str | None = None
     joystick_last_drop_reason: str | None = None
+    joystick_angular_velocity_in_world: Vec3 = field(default_factory=lambda: _NO_ANGULAR_VELOCITY)
 
     @property
     def body_sample(self) -> PoseSample | None:
@@ -193,6 +201,9 @@ def _frozen_zero() -> np.ndarray:
     return _frozen(np.zeros(3))
 
 
+_NO_ANGULAR_VELOCITY: Vec3 = _frozen_zero()
+
+
 def _health_text(
     health: object, limit: int = _HEALTH_TEXT_LIMIT, unknown: str = Health.UNKNOWN
 ) -> str | None:
@@ -261,6 +272,9 @@ class LiveInputs:
         mapping: deflection to world velocity.
         body_age_limits / joystick_age_limits: the sources' age limits [s].
         safety: validation thresholds (quaternion tolerance, jumps, re-acquisition).
+        joystick_gain_rad_s: the angular speed at full twist when the cap's rotations turn the
+            effector (``control.orientation``'s, with ``source: joystick``) [rad/s]; None: the
+            rotations are not read (every other source of the orientation).
     """
 
     def __init__(
@@ -271,12 +285,19 @@ class LiveInputs:
         body_age_limits: AgeLimits,
         joystick_age_limits: AgeLimits,
         safety: SafetyConfig,
+        joystick_gain_rad_s: float | None = None,
     ) -> None:
         self.body = body
         self.joystick = joystick
         self.mapping = mapping
         self.body_guard = BodySampleGuard(safety, body_age_limits)
-        self.joystick_guard = JoystickSampleGuard(safety, joystick_age_limits, mapping.deadband)
+        self.joystick_guard = JoystickSampleGuard(
+            safety, joystick_age_limits, mapping.deadband, rotations=joystick_gain_rad_s is not None
+        )
+        self._gain_rad_s = joystick_gain_rad_s
+        self._rotation_deflection: object = None
+        self._rotation_mapping: JoystickMappingConfig | None = None
+        self._angular_velocity = _NO_ANGULAR_VELOCITY
         self._body_drops = LastDropReason()
         self._joystick_drops = LastDropReason()
         # The last pose and velocity built, with what they were built from: a reference sample or
@@ -329,6 +350,9 @@ class LiveInputs:
             )
             self._velocity_deflection, self._velocity_mapping = deflection, mapping
         velocity = self._velocity
+        angular_velocity, gain_rad_s = _NO_ANGULAR_VELOCITY, self._gain_rad_s
+        if gain_rad_s is not None:
+            angular_velocity = self._angular_velocity_of(joystick.rotation_deflection, mapping, gain_rad_s)
         body_adapter_dropped = adapter_dropped(self.body)
         joystick_adapter_dropped = adapter_dropped(self.joystick)
         return InputFrame(
@@ -342,4 +366,19 @@ class LiveInputs:
             joystick_adapter_dropped,
             self._body_drops.update(self.body, body_adapter_dropped, body.dropped),
             self._joystick_drops.update(self.joystick, joystick_adapter_dropped, joystick.dropped),
+            angular_velocity,
         )
+
+    def _angular_velocity_of(
+        self, rotation: np.ndarray, mapping: JoystickMappingConfig, gain_rad_s: float
+    ) -> np.ndarray:
+        # As the velocity: the same guard array and mapping give the same values, handed out again.
+        if rotation is not self._rotation_deflection or mapping is not self._rotation_mapping:
+            floats = rotation.tolist()
+            self._angular_velocity = (
+                _frozen(np.array(joystick_angular_velocity_in_world(floats, mapping, gain_rad_s)))
+                if any(floats)
+                else _NO_ANGULAR_VELOCITY
+            )
+            self._rotation_deflection, self._rotation_mapping = rotation, mapping
+        return self._angular_velocity

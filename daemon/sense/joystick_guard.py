@@ -5,6 +5,11 @@ changes), so a value at rest never goes stale; a non-zero value that is not refr
 does an unplugged device mid-motion. After any of those, after :meth:`JoystickSampleGuard.require_rest`
 (the pipeline calls it on arm and on every stop) and at start, motion resumes only from rest: the
 usable deflection stays zero until the device has been seen at rest (safety catalogue, mode 6).
+
+Rotations: with ``rotations=True`` (``control.orientation.source: joystick``, where the cap's turns
+move the arm) the sample's ``rotation_deflection`` passes the same checks, and "at rest" means the
+translation *and* the rotation are at rest: a twisted cap is motion, it ages, it gates an arm. Without
+it the rotations are not read at all (every verdict is what it was before they existed).
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Literal
 
@@ -47,6 +52,7 @@ MAX_BUTTONS = 64
 """More buttons than this is a malformed sample (no 3D mouse has that many)."""
 _HEALTH_TEXT_LIMIT = 64  # a reason is a short word; bound what reaches the status message
 _STALE_STATES = frozenset({"decelerate", "zero", "lost", "unhealthy"})
+_NO_ROTATION: FloatArray = frozen(np.zeros(3))  # the rotation handed out when there is none usable
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +71,8 @@ class JoystickGuardResult:
         buttons: button states of the last valid sample, () if none.
         dropped: cumulative count of dropped samples per reason (:data:`JOYSTICK_DROP_REASONS`).
         age_s: age of the last valid sample at this tick [s], None without one.
+        rotation_deflection: the usable rotation deflection per device axis, shape (3,), read-only,
+            by the same rule as ``deflection``; zeros unless the guard reads rotations.
     """
 
     deflection: FloatArray
@@ -75,6 +83,7 @@ class JoystickGuardResult:
     buttons: tuple[bool, ...]
     dropped: Mapping[str, int]
     age_s: float | None
+    rotation_deflection: FloatArray = field(default_factory=lambda: _NO_ROTATION)
 
 
 def _buttons(values: object) -> tuple[bool, ...]:
@@ -100,14 +109,19 @@ class JoystickSampleGuard:
         age_limits: the joystick's age limits for a non-zero value [s].
         deadband: every axis at most this far from zero is "at rest" [full scale]; ``<=`` so that a
             zero deadband still has a rest (exact zero), like the mapping's deadband.
+        rotations: the rotations drive the arm: checked, part of "at rest", handed out.
     """
 
-    def __init__(self, safety: SafetyConfig, age_limits: AgeLimits, deadband: float) -> None:
+    def __init__(
+        self, safety: SafetyConfig, age_limits: AgeLimits, deadband: float, rotations: bool = False
+    ) -> None:
         if not (math.isfinite(deadband) and 0.0 <= deadband < safety.joystick_limit):
             raise ValueError(f"deadband {deadband} must be in [0, joystick_limit {safety.joystick_limit})")
         self._limit = safety.joystick_limit
         self._limits = age_limits
         self._deadband = deadband
+        self._rotations = rotations
+        self._rotation: FloatArray = _NO_ROTATION  # of the last valid sample (rotations read only)
         self._dropped: dict[str, int] = dict.fromkeys(JOYSTICK_DROP_REASONS, 0)
         self._dropped_view: Mapping[str, int] | None = None  # the counters' snapshot until the next drop
         self._zero = frozen(np.zeros(3))  # the unusable deflection (read-only, so one serves every tick)
@@ -153,9 +167,17 @@ class JoystickSampleGuard:
             deflection, deflection_floats = real_vector_and_floats(getattr(sample, "deflection"), 3)  # noqa: B009
             receive_time_s = real_number(getattr(sample, "receive_time_s"))  # noqa: B009
             buttons = _buttons(getattr(sample, "buttons", ()))
+            rotation_floats: list[float] = []
+            if self._rotations:
+                rotation, rotation_floats = real_vector_and_floats(
+                    getattr(sample, "rotation_deflection", _NO_ROTATION), 3
+                )
             if receive_time_s > now_s + FUTURE_TOLERANCE_S:
                 raise SampleRejected(DropReason.FUTURE_STAMP)
             for value in deflection_floats:
+                if not abs(value) <= self._limit:
+                    raise SampleRejected(DropReason.OUT_OF_RANGE)
+            for value in rotation_floats:
                 if not abs(value) <= self._limit:
                     raise SampleRejected(DropReason.OUT_OF_RANGE)
             if receive_time_s < self._receive_time_s:
@@ -170,6 +192,9 @@ class JoystickSampleGuard:
             return
         self._deflection = frozen(deflection)
         self._at_rest = values_at_rest(deflection_floats, self._deadband)
+        if self._rotations:
+            self._rotation = frozen(rotation)
+            self._at_rest = self._at_rest and values_at_rest(rotation_floats, self._deadband)
         self._buttons = buttons
         self._receive_time_s = receive_time_s
 
@@ -200,8 +225,11 @@ class JoystickSampleGuard:
             # first push after the start must count).
             self._needs_rest = False
         deflection = self._deflection
+        rotation = self._rotation
         if deflection is None or state != "fresh" or self._needs_rest:
             deflection = self._zero
+            rotation = _NO_ROTATION
         return JoystickGuardResult(
-            deflection, self._at_rest, state, self._needs_rest, reason, self._buttons, self._snapshot(), age_s
-        )
+            deflection, self._at_rest, state, self._needs_rest, reason, self._buttons, self._snapshot(),
+            age_s, rotation,
+        )  # fmt: skip
