@@ -179,6 +179,7 @@ session:                  # `bodylink session`: the paper's protocol for one par
   simulated_rest_s: 5.0            # loopback: the simulated experimenter's rest between trials [s]
   simulated_familiarisation_s: 20.0   # loopback: the simulated participant practises this long [s]
   simulated_gain_index: null       # loopback: the gain it keeps (null: a seeded choice)
+  target_time_limit_s: null        # a target not validated this long is missed [s]; null: no limit
 
 # The calibration files behind the {calibration: FILE} registrations above (none here), by key: the
 # loader writes them from the files, so that every recording keeps the evidence of its registrations.
