@@ -140,9 +140,11 @@ class ControlPipeline:
         self.tick = 0
         self.display_errors = 0
         self.keep_out_tally = KeepOutTally()
-        # The QP servo places keep-out boxes from the body pose: the body is then an input of every
-        # mode (the gate's rules for a stale or lost body apply in joystick mode too).
-        self._body_boxes = config.control.solver == "qp" and bool(config.control.qp.body_boxes)
+        # The QP servo places keep-out boxes from the body pose, and the body may turn the effector: the
+        # body is then an input of every mode (the gate's rules for a stale or lost body apply in
+        # joystick mode too).
+        body_boxes = config.control.solver == "qp" and bool(config.control.qp.body_boxes)
+        self._body_everywhere = body_boxes or config.control.orientation.source == "body"
         self.task_errors = 0
         self.last_state: StateMessage | None = None
         attach = config.control.attach
@@ -264,7 +266,7 @@ class ControlPipeline:
         if gesture.attached_now:
             self._attach(sensed.effector_pose_in_world)
         if self.supervisor.status == "armed":
-            stop_reason = input_stop_reason(self.mode, frame, self._body_boxes)
+            stop_reason = input_stop_reason(self.mode, frame, self._body_everywhere)
             if stop_reason is not None:
                 self.supervisor.stop(stop_reason, now_s)
         reasons = (
@@ -275,11 +277,10 @@ class ControlPipeline:
         if status == "stopping":
             # Both read the inputs' ages against their deadlines: the ramp's aim and its last resort.
             body, joystick = self.config.inputs.body_age_limits, self.config.inputs.joystick_age_limits
-            stop_time_left_s = time_to_zero_deadline_s(self.mode, frame, body, joystick, self._body_boxes)
-            cut_reason = input_cut_reason(self.mode, frame, body, joystick, self._body_boxes)
-        return Decision(
-            status_before, status, reasons, stop_time_left_s, cut_reason, self.attached, gesture
-        )
+            everywhere = self._body_everywhere
+            stop_time_left_s = time_to_zero_deadline_s(self.mode, frame, body, joystick, everywhere)
+            cut_reason = input_cut_reason(self.mode, frame, body, joystick, everywhere)
+        return Decision(status_before, status, reasons, stop_time_left_s, cut_reason, self.attached, gesture)
 
     # 3. Control: the paper's law and the servo, while armed ---------------------------------------
     def _control(self, sensed: Sensed, decision: Decision) -> Control:
@@ -476,7 +477,7 @@ class ControlPipeline:
         supervisor = self.supervisor
         if request.name == "arm":
             was_armed = supervisor.status == "armed"
-            problems = arm_problems(self.mode, frame, robot_issue, self._stop_button, self._body_boxes)
+            problems = arm_problems(self.mode, frame, robot_issue, self._stop_button, self._body_everywhere)
             pose_finite = np.all(np.isfinite(effector_pose.position)) and np.all(
                 np.isfinite(effector_pose.rotation)
             )
@@ -526,7 +527,7 @@ class ControlPipeline:
         if self.supervisor.status == "armed":
             problems = [
                 p
-                for p in arm_problems(mode, frame, robot_issue, self._stop_button, self._body_boxes)
+                for p in arm_problems(mode, frame, robot_issue, self._stop_button, self._body_everywhere)
                 if p != InputProblem.JOYSTICK_NOT_AT_REST
             ]
             if problems:

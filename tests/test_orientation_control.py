@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from kit.robot_tap import RobotTap
 from kit.safety_helpers import (
+    ScriptedInputs,
     SettableBodySource,
     SettableJoystickSource,
     arm,
@@ -28,7 +29,7 @@ from adapters.joystick_mapping import (
     joystick_angular_velocity_in_world,
     joystick_velocity_from_floats,
 )
-from common.rotations import matrix_to_axis_angle, quat_to_matrix
+from common.rotations import RigidPose, axis_angle_to_matrix, matrix_to_axis_angle, quat_to_matrix
 from daemon.clock import SimulatedClock
 from daemon.config.models import Config, OrientationConfig
 from daemon.config.safety import AgeLimits, SafetyConfig
@@ -193,3 +194,25 @@ def test_with_the_body_source_the_participant_s_trunk_turns_the_effector_and_eve
     first = quat_to_matrix(armed[0].orientation.desired_quat_xyzw)  # type: ignore[union-attr]
     turns = [angle_between(quat_to_matrix(s.orientation.desired_quat_xyzw), first) for s in armed]  # type: ignore[union-attr]
     assert max(turns) > math.radians(3.0), "the trunk's turns reached the effector's orientation"
+
+
+def test_with_the_body_turning_the_effector_a_lost_body_stops_joystick_mode() -> None:
+    """``source: body`` makes the body an input of every mode, as body boxes do: in joystick mode too,
+    arming needs it and a body gone stale starts the controlled stop it starts in body mode."""
+    config = mode_config("joystick", control={"mode": "joystick", "orientation": {"source": "body"}})
+    standing = RigidPose(np.array([1.4, 0.25, 0.62]), axis_angle_to_matrix([0.0, 0.0, math.pi]))
+
+    def body(t_s: float) -> RigidPose | None:
+        return standing if t_s < 0.5 else None  # the tracking ends at 0.5 s
+
+    inputs = ScriptedInputs(config, body, lambda t: np.array([0.0, 0.05, 0.0]) if t > 0.1 else np.zeros(3))
+    pipeline, _ = scripted_pipeline(config, inputs)
+    early = pipeline.request_arm("test")
+    pipeline.step(0.0)  # the body not yet acquired: refused
+    assert early.reply is not None and not early.reply.accepted
+    assert early.reply.reason is not None and early.reply.reason.startswith("body_")
+    for k in range(1, 10):
+        pipeline.step(k * TICK_S)
+    states = [arm(pipeline, 10 * TICK_S)] + [pipeline.step(k * TICK_S) for k in range(11, 200)]
+    stopped = next(s for s in states if s.status != "armed")
+    assert stopped.stop_reason == "body_stale" and 0.5 < stopped.t < 0.6

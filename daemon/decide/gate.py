@@ -11,9 +11,10 @@
 
 Which inputs matter depends on the mode: joystick mode does not need the body, body mode does not
 need the joystick (but arming still wants it at rest, so a hand resting on it cannot start a
-motion). The body also matters in every mode when it places keep-out boxes (``body_boxes``: the QP
-servo's ``control.qp.body_boxes``): a box where the person was, not where they are, keeps nobody safe,
-so a stale or lost body stops the arm then as it does in body mode.
+motion). The body also matters in every mode (``body_everywhere``) when it places keep-out boxes (the QP
+servo's ``control.qp.body_everywhere``: a box where the person was, not where they are, keeps nobody safe)
+or turns the effector (``control.orientation.source: body``): a stale or lost body then stops the arm
+as it does in body mode.
 """
 
 from __future__ import annotations
@@ -74,9 +75,9 @@ def robot_problem(feedback: JointFeedback | None, now_s: float, timeout_s: float
     return None
 
 
-def _uses_body(mode: ControlMode, body_boxes: bool) -> bool:
+def _uses_body(mode: ControlMode, body_everywhere: bool) -> bool:
     """Whether the body is an input now: the mode drives the link with it, or it places keep-out boxes."""
-    return USES_BODY[mode] or body_boxes
+    return USES_BODY[mode] or body_everywhere
 
 
 def arm_problems(
@@ -84,7 +85,7 @@ def arm_problems(
     frame: InputFrame,
     robot: str | None,
     stop_button: bool = False,
-    body_boxes: bool = False,
+    body_everywhere: bool = False,
 ) -> list[str]:
     """Every reason against arming now, the most important first; empty when arming may proceed.
 
@@ -92,13 +93,14 @@ def arm_problems(
         stop_button: a joystick button is configured as the stop (``safety.buttons.stop``): then the
             joystick must be healthy in every mode, since a stop button on a device that never spoke or
             was unplugged is a stop nobody can press (body mode included, where it drives nothing).
-        body_boxes: the body places keep-out boxes: it must be usable in every mode.
+        body_everywhere: the body places keep-out boxes or turns the effector: it must be usable in
+            every mode.
     """
     problems: list[str] = []
     if robot is not None:
         problems.append(robot)
     body_problem = frame.body_problem
-    if _uses_body(mode, body_boxes) and body_problem is not None:
+    if _uses_body(mode, body_everywhere) and body_problem is not None:
         problems.append(body_problem)
     joystick = frame.joystick
     if (USES_JOYSTICK[mode] or stop_button) and joystick.state == "unhealthy":
@@ -108,10 +110,10 @@ def arm_problems(
     return problems
 
 
-def input_stop_reason(mode: ControlMode, frame: InputFrame, body_boxes: bool = False) -> str | None:
-    """While armed: the input problem that starts a controlled stop, or None (``body_boxes``: the body
-    places keep-out boxes, so it counts in every mode)."""
-    if _uses_body(mode, body_boxes) and (
+def input_stop_reason(mode: ControlMode, frame: InputFrame, body_everywhere: bool = False) -> str | None:
+    """While armed: the input problem that starts a controlled stop, or None (``body_everywhere``: the body
+    places keep-out boxes or turns the effector, so it counts in every mode)."""
+    if _uses_body(mode, body_everywhere) and (
         frame.body_health in UNTRUSTED_BODY_HEALTH or frame.body.state != "fresh"
     ):
         return _body_reason(frame)
@@ -125,14 +127,14 @@ def input_cut_reason(
     frame: InputFrame,
     body_limits: AgeLimits,
     joystick_limits: AgeLimits,
-    body_boxes: bool = False,
+    body_everywhere: bool = False,
 ) -> str | None:
     """A source older than its ``zero_s``: the command must be exactly zero now, ramp or not.
 
     Judged by age alone (:func:`aged_inputs`), so a stop that starts for another reason (a
     re-localised headset, an unplugged joystick) still ramps.
     """
-    for source, age_s, limits in aged_inputs(mode, frame, body_limits, joystick_limits, body_boxes):
+    for source, age_s, limits in aged_inputs(mode, frame, body_limits, joystick_limits, body_everywhere):
         if age_s is None or not age_s <= limits.zero_s:  # no sample, or a NaN age: cut now
             if source == "body":
                 return _body_reason(frame)
@@ -149,13 +151,13 @@ def aged_inputs(
     frame: InputFrame,
     body_limits: AgeLimits,
     joystick_limits: AgeLimits,
-    body_boxes: bool = False,
+    body_everywhere: bool = False,
 ) -> list[tuple[Literal["body", "joystick"], float | None, AgeLimits]]:
     """The inputs of ``mode`` whose age can cut the command, as ``(source, age_s, limits)``: the body
-    by the age of its last good sample [s] (in every mode when it places ``body_boxes``), the
+    by the age of its last good sample [s] (in every mode with ``body_everywhere``), the
     joystick only while its last value is not at rest (a joystick at rest may be silent)."""
     aged: list[tuple[Literal["body", "joystick"], float | None, AgeLimits]] = []
-    if _uses_body(mode, body_boxes):
+    if _uses_body(mode, body_everywhere):
         aged.append(("body", frame.body.age_s, body_limits))
     joystick = frame.joystick
     if USES_JOYSTICK[mode] and not joystick.raw_at_rest:

@@ -82,7 +82,7 @@ def time_to_zero_deadline_s(
     frame: InputFrame,
     body_limits: AgeLimits,
     joystick_limits: AgeLimits,
-    body_boxes: bool = False,
+    body_everywhere: bool = False,
 ) -> float | None:
     """Time from this tick to the nearest zero deadline of an input the mode uses [s], None if none.
 
@@ -92,7 +92,7 @@ def time_to_zero_deadline_s(
     """
     candidates = [
         left
-        for _, age_s, limits in aged_inputs(mode, frame, body_limits, joystick_limits, body_boxes)
+        for _, age_s, limits in aged_inputs(mode, frame, body_limits, joystick_limits, body_everywhere)
         if (left := _time_left_s(age_s, limits)) is not None
     ]
     return min(candidates) if candidates else None
