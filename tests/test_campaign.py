@@ -91,3 +91,15 @@ def test_analyze_refuses_a_bad_questionnaire_and_a_missing_path_naming_them(
     assert main(["analyze", str(tmp_path / "nowhere"), "--out", str(tmp_path / "c"), "--no-progress"]) == 2
     assert "nowhere: no such session folder or recording" in capsys.readouterr().err
     assert not (tmp_path / "b").exists() and not (tmp_path / "c").exists()  # nothing written
+
+
+def test_campaign_refuses_an_unknown_schedule_or_mobility_before_running(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = str(tmp_path / "c")
+    assert main(["campaign", "--out", out, "--schedule", "joystick,fly", "--no-progress"]) == 2
+    assert "'fly' is not a mode" in capsys.readouterr().err
+    assert main(["campaign", "--out", out, "--mobility", "wheelchair", "--no-progress"]) == 2
+    assert "--mobility 'wheelchair' is not one of default, limited" in capsys.readouterr().err
+    assert main(["campaign", "--out", out, "--target-time-limit", "0", "--no-progress"]) == 2
+    assert not (tmp_path / "c").exists()
