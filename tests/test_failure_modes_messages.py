@@ -46,6 +46,7 @@ from daemon.commands.queue import CommandQueue, CommandReply
 from daemon.commands.zenoh_server import CommandServer
 from protocol.codec import CodecError, InboundMessage
 from protocol.commands import CommandRequestMessage, decode_command_reply, decode_command_request
+from protocol.gaze import HeadsetGazeMessage, decode_headset_gaze
 from protocol.headset import HeadsetPoseMessage, decode_headset_pose
 from protocol.keys import Keys
 from protocol.samples import (
@@ -547,6 +548,19 @@ def test_fm_command_requests_are_strict_and_a_unity_stop_is_a_stop(
 
 INBOUND: dict[str, tuple[type[InboundMessage], Callable[[bytes], Any], dict[str, Any]]] = {
     "HeadsetPoseMessage": (HeadsetPoseMessage, decode_headset_pose, headset_document()),
+    "HeadsetGazeMessage": (
+        HeadsetGazeMessage,
+        decode_headset_gaze,
+        {
+            "schema_version": 1,
+            "t_device_s": 12.5,
+            "frame": "unity_left_handed",
+            "origin": [0.1, 1.6, 0.3],
+            "direction": [0.0, -0.2, 0.98],
+            "tracking": "tracked",
+            "frame_number": 7,
+        },
+    ),
     "BodySampleMessage": (BodySampleMessage, decode_body_sample, body_document()),
     "JoystickSampleMessage": (JoystickSampleMessage, decode_joystick_sample, joystick_document()),
     "CommandRequestMessage": (
