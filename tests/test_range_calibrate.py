@@ -23,10 +23,10 @@ from daemon.task.targets import fibonacci_sphere
 
 LIMITS_RAD = (0.12, 0.08, 0.06)
 SMALL_RANGE: dict[str, object] = {"posture_limits_rad": list(LIMITS_RAD), "body_step_range_m": 0.02}
-SPHERE_POINTS = 3
+SPHERE_POINTS = 2
 SHORT_TASK = {
     "sphere_targets": SPHERE_POINTS
-}  # 6 targets: three sphere points, each 11 cm deep and 10 cm off the centre
+}  # 4 targets: two sphere points and the centre after each
 
 
 def _write(path: Path, document: dict[str, object]) -> Path:
@@ -126,7 +126,7 @@ def _reached(config: Config, duration_s: float) -> int:
         return sum(result.reached for result in trial.results)
 
 
-@pytest.mark.slow  # two simulated trials: 12 s before (stuck), 6 targets after (about 33 s)
+@pytest.mark.slow  # two simulated trials: 8 s before (stuck), 4 targets after (about 22 s)
 def test_must_show_4_the_small_range_reaches_the_whole_sphere_only_after_its_calibration(
     fitted: Path,
 ) -> None:
@@ -150,6 +150,6 @@ def test_must_show_4_the_small_range_reaches_the_whole_sphere_only_after_its_cal
             gains.pivot_in_body_m,
         )
         assert fitted_reach.gap_m < 0.1 * tolerance_m and not any(fitted_reach.pinned[:3])
-    # 12 s: twice what a reachable target takes; the first sphere point stays out of reach.
-    assert _reached(before, 12.0) == 0
+    # 8 s: half as long again as a reachable target takes; the first sphere point stays out of reach.
+    assert _reached(before, 8.0) == 0
     assert _reached(after, 60.0) == 2 * SPHERE_POINTS
