@@ -19,6 +19,7 @@ from typing import Any
 from adapters.base import AdapterInitError, AdapterUnavailable
 from adapters.registry import AdapterContext
 from common.reasons import DropReason
+from protocol.codec import MAX_PAYLOAD_BYTES
 
 ZENOH_INSTALL_HINT = "needs the Zenoh Python bindings: pip install 'eclipse-zenoh>=1.0,<2'"
 DROP_SUMMARY_INTERVAL_S = 10.0
@@ -158,6 +159,31 @@ def payload_callback(
             drops.drop(DropReason.INTERNAL_ERROR, f"{type(error).__name__}: {error}", traceback=True)
 
     return on_sample
+
+
+def declare_payload_subscriber(
+    context: AdapterContext,
+    adapter: str,
+    key: str,
+    handle_payload: Callable[[bytes, float], object],
+    drops: DropLog,
+) -> Any:
+    """Subscribe ``handle_payload(bytes, receive_time_s)`` to ``key`` on the daemon's Zenoh session
+    (:func:`daemon_session`, :func:`payload_callback`, payloads up to ``MAX_PAYLOAD_BYTES``).
+
+    Returns:
+        The subscriber (undeclare it with :func:`undeclare_quietly`).
+
+    Raises:
+        AdapterUnavailable: the ``eclipse-zenoh`` package is missing.
+        AdapterInitError: the run has no Zenoh session, or the declaration failed.
+    """
+    session, put_kind = daemon_session(context, adapter, key)
+    on_payload = payload_callback(context.now_s, put_kind, MAX_PAYLOAD_BYTES, handle_payload, drops)
+    try:
+        return session.declare_subscriber(key, on_payload)
+    except Exception as error:  # zenoh.ZError and anything the binding raises
+        raise AdapterInitError(adapter, f"cannot subscribe to {key}: {error}") from error
 
 
 def undeclare_quietly(*subscribers: Any) -> None:

@@ -28,9 +28,8 @@ import numpy as np
 from adapters.base import NO_ROTATION, AdapterInitError, JoystickSample, LatestValue, PoseSample
 from adapters.bridge.config import ZenohBodyInputConfig, ZenohJoystickInputConfig
 from adapters.registry import AdapterContext
-from adapters.zenoh_input import DropLog, daemon_session, payload_callback, undeclare_quietly
+from adapters.zenoh_input import DropLog, declare_payload_subscriber, undeclare_quietly
 from common.reasons import DropReason, Health
-from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.keys import Keys
 from protocol.samples import SampleCodecError, decode_body_sample, decode_joystick_sample
 
@@ -71,16 +70,10 @@ class _BridgedInput(Generic[S]):
             AdapterUnavailable: the ``eclipse-zenoh`` package is missing.
             AdapterInitError: the run has no Zenoh session, or the declaration failed.
         """
-        if self._subscriber is not None:
-            return
-        session, put_kind = daemon_session(self._context, ADAPTER, self.key)
-        on_sample = payload_callback(
-            self._context.now_s, put_kind, MAX_PAYLOAD_BYTES, self.handle_payload, self._drops
-        )
-        try:
-            self._subscriber = session.declare_subscriber(self.key, on_sample)
-        except Exception as error:  # zenoh.ZError and anything the binding raises
-            raise AdapterInitError(ADAPTER, f"cannot subscribe to {self.key}: {error}") from error
+        if self._subscriber is None:
+            self._subscriber = declare_payload_subscriber(
+                self._context, ADAPTER, self.key, self.handle_payload, self._drops
+            )
 
     def close(self) -> None:
         """Undeclare the subscriber (the session is the daemon's: it stays open). Idempotent."""

@@ -20,14 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from adapters.base import AdapterInitError, GazeSample, LatestValue
+from adapters.base import GazeSample, LatestValue
 from adapters.hololens.config import HoloLensGazeConfig
 from adapters.hololens.frames import position_unity_to_right_handed
 from adapters.registry import AdapterContext
-from adapters.zenoh_input import DropLog, daemon_session, payload_callback, undeclare_quietly
+from adapters.zenoh_input import DropLog, declare_payload_subscriber, undeclare_quietly
 from common.reasons import DropReason, Health
 from common.rotations import RigidPose
-from protocol.codec import MAX_PAYLOAD_BYTES
 from protocol.gaze import GazeCodecError, decode_headset_gaze
 from protocol.keys import Keys
 
@@ -63,16 +62,10 @@ class HoloLensGazeSource:
             AdapterUnavailable: the ``eclipse-zenoh`` package is missing.
             AdapterInitError: the run has no Zenoh session, or the declaration failed.
         """
-        if self._subscriber is not None:
-            return
-        session, put_kind = daemon_session(self._context, ADAPTER, "the gaze ray")
-        on_ray = payload_callback(
-            self._context.now_s, put_kind, MAX_PAYLOAD_BYTES, self.handle_payload, self._drops
-        )
-        try:
-            self._subscriber = session.declare_subscriber(self._keys.headset_gaze, on_ray)
-        except Exception as error:  # zenoh.ZError and anything the binding raises
-            raise AdapterInitError(ADAPTER, f"cannot subscribe to the gaze: {error}") from error
+        if self._subscriber is None:
+            self._subscriber = declare_payload_subscriber(
+                self._context, ADAPTER, self._keys.headset_gaze, self.handle_payload, self._drops
+            )
 
     def close(self) -> None:
         """Undeclare the subscriber (the session is the daemon's: it stays open). Idempotent."""
