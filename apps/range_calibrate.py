@@ -4,7 +4,7 @@
                              [--fraction F] [--zone-fraction Z] [--top-speed-m-s V] [--link-length-m L]
 
 The participant holds still at neutral for a second, then, for each direction of
-:data:`daemon.control.range_fit.SWEEP` (turn left and right, tilt forward and back, tilt right and
+:data:`common.range_fit.SWEEP` (turn left and right, tilt forward and back, tilt right and
 left, lean forward and back), moves as far as is comfortable, holds, and comes back, in
 ``--seconds-per-direction`` (default 3 s). The body source is the config's ``inputs.body``:
 
@@ -16,7 +16,7 @@ left, lean forward and back), moves as far as is comfortable, holds, and comes b
   polled at 100 Hz; ``--link-length-m`` is then the measured distance from the tracked body frame to
   the effector at the start [m].
 
-From the neutral hold and the sweep it computes the range (``daemon.control.range_fit``), fits the
+From the neutral hold and the sweep it computes the range (``common.range_fit``), fits the
 amplification, the bubble's zone and its rate to the task sphere (``task.sphere_radius_m``), prints
 them and writes the participant's range file (default ``participants/<ID>/range.yaml``;
 ``daemon.config.range_file``), which a config names as ``control.range_fit: FILE``. Exit status: 0
@@ -37,6 +37,14 @@ from typing import Any
 
 import numpy as np
 
+from common.range_fit import (
+    SWEEP,
+    FitSettings,
+    RangeFitError,
+    fit_gains,
+    mean_pose,
+    range_of_motion,
+)
 from common.rotations import RigidPose
 from daemon.config import Config
 from daemon.config.range_file import (
@@ -45,14 +53,6 @@ from daemon.config.range_file import (
     RangeFitSettings,
     derived_of,
     save_range_fit,
-)
-from daemon.control.range_fit import (
-    SWEEP,
-    FitSettings,
-    RangeFitError,
-    fit_gains,
-    mean_pose,
-    range_of_motion,
 )
 
 EXIT_REFUSED = 1

@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from common.rotations import axis_angle_to_matrix
-from daemon.control.range_fit import (
+from common.range_fit import (
     FitSettings,
     RangeFitError,
     RangeOfMotion,
@@ -16,6 +15,7 @@ from daemon.control.range_fit import (
     mean_pose,
     range_of_motion,
 )
+from common.rotations import axis_angle_to_matrix
 
 FACING = axis_angle_to_matrix(np.array([0.0, 0.0, np.pi]))  # neutral: the body faces -x
 NEUTRAL_AT = np.array([1.0, 0.0, 1.2])

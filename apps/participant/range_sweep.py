@@ -4,7 +4,7 @@ A person asked to turn, tilt and lean "as far as is comfortable" goes until the 
 holds, and comes back. The simulated participant does the same with its own motor model (the one of
 :mod:`apps.participant.operator`: a first-order response of :data:`~apps.participant.operator.
 SMOOTHING_S`, its speed limits, its postural sway): for each direction of
-:data:`daemon.control.range_fit.SWEEP` it aims a fifth past its own limit (``posture_limits_rad``,
+:data:`common.range_fit.SWEEP` it aims a fifth past its own limit (``posture_limits_rad``,
 ``body_step_range_m``), so the limit itself stops it, for the first :data:`OUT_SHARE` of the time
 given to the direction, then aims back at neutral. Before the first direction it holds still at
 neutral for :data:`NEUTRAL_S` (segment ``neutral``), as a person is asked to, so the neutral posture is
@@ -22,8 +22,8 @@ import numpy as np
 from adapters.loopback.config import SimulatedOperatorConfig
 from apps.participant.operator import SMOOTHING_ALPHA, STEP_S
 from apps.participant.thorax import Stance, Sway, ThoraxKinematics
+from common.range_fit import SWEEP
 from common.rotations import RigidPose
-from daemon.control.range_fit import SWEEP
 
 NEUTRAL_S = 1.0  # the still hold at neutral before the sweep [s]
 OUT_SHARE = 0.6  # of each direction's time: out and holding; the rest: back to neutral

@@ -22,8 +22,8 @@ import yaml
 from pydantic import AwareDatetime, Field, ValidationError, model_validator
 
 from common.config_base import StrictModel
+from common.range_fit import FitSettings, RangeFitError, RangeOfMotion, fit_gains
 from daemon.config.strict_yaml import ConfigError, read_yaml
-from daemon.control.range_fit import FitSettings, RangeFitError, RangeOfMotion, fit_gains
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Extent = tuple[FiniteFloat, FiniteFloat]
@@ -52,7 +52,7 @@ class RangeExtents(StrictModel):
 
 
 class RangeFitSettings(StrictModel):
-    """What the fit aimed for (:class:`daemon.control.range_fit.FitSettings`)."""
+    """What the fit aimed for (:class:`common.range_fit.FitSettings`)."""
 
     link_length_m: float = Field(gt=0.0, le=3.0, description="the link's length at neutral [m]")
     sphere_radius_m: float = Field(gt=0.0, le=0.5, description="the task sphere's radius [m]")
