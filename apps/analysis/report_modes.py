@@ -106,19 +106,34 @@ def mode_table(rows: Sequence[TargetRow], counts: Sequence[TrialCount]) -> list[
     return lines
 
 
-def against_table(tests: Sequence[TestResult], modes: Sequence[str]) -> list[str]:
-    """The new modes present against dual and body mode: each comparison's corrected p-value."""
+def against_table(
+    rows: Sequence[TargetRow], tests: Sequence[TestResult], counts: Sequence[TrialCount], modes: Sequence[str]
+) -> list[str]:
+    """The new modes present against dual and body mode: each comparison's values (the new mode's
+    first) and its corrected p-value."""
+
+    def reached(mode: str) -> str:
+        mine = [c for c in counts if c.mode == mode]
+        hit = sum(c.reached for c in mine)
+        return f"{hit}/{hit + sum(c.missed for c in mine)}"
+
+    def times(mode: str, with_missed: bool) -> list[float]:
+        missed = [s for c in counts if c.mode == mode for s in c.missed_shown_s] if with_missed else []
+        return [r.completion_time_s for r in rows if r.mode == mode] + missed
+
     lines = [
-        "| comparison | targets reached (Fisher) | completion time, reached (Mann-Whitney U) | "
-        "completion time, missed at their time shown (Mann-Whitney U) |",
+        "| comparison | targets reached (Fisher) | median completion time, reached [s] (Mann-Whitney U) | "
+        "median completion time, missed at their time shown [s] (Mann-Whitney U) |",
         "|---|---|---|---|",
     ]
     for new in (m for m in NEW_MODES if m in modes):
         for old in (m for m in AGAINST if m in modes):
             lines.append(
-                f"| {MODE_TITLES[new]} against {MODE_TITLES[old]} | "
+                f"| {MODE_TITLES[new]} against {MODE_TITLES[old]} | {reached(new)} against {reached(old)}, "
                 f"{_p(_find(tests, REACHED_FAMILY, 'reached', new, old))} | "
+                f"{_median(times(new, False))} against {_median(times(old, False))}, "
                 f"{_p(_find(tests, 'modes', 'completion_time_s', new, old))} | "
+                f"{_median(times(new, True))} against {_median(times(old, True))}, "
                 f"{_p(_find(tests, MISSED_FAMILY, 'completion_time_s', new, old))} |"
             )
     return lines
@@ -169,7 +184,7 @@ def beyond_the_paper(
             "",
             "Corrected p-values (Bonferroni within each family: every pair of the modes present).",
             "",
-            *against_table(tests, modes),
+            *against_table(rows, tests, counts, modes),
             "",
         ]
     lines += ["## Which tests compare which modes", "", *families(tests), ""]
