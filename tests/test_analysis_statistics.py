@@ -140,6 +140,10 @@ def test_missed_targets_are_tested_by_fisher_and_ranked_slowest() -> None:
     report = "\n".join(beyond_the_paper(rows, tests, counts))
     assert "| Body | 1 | 5/20 (25 %) |" in report and "| Dual | 2 | 38/40 (95 %) |" in report
     assert "**modes, targets reached**, fisher-exact, reached: body - dual (x2)" in report
+    mixed = [_row("mixed", "Mixed 1", 5.5) for _ in range(19)]
+    report = "\n".join(beyond_the_paper(rows + mixed, paper_tests(rows + mixed, [], counts), counts))
+    assert "| Mixed against Dual | 19/20 against 38/40, p = 1 | 5.50 against 7.85, p = " in report
+    assert "| Mixed against Body | 19/20 against 5/20, p = " in report and "Bubble against" not in report
 
 
 def test_the_campaign_profiles_and_schedules_by_name() -> None:
