@@ -67,3 +67,34 @@ def test_a_stop_button_on_a_joystick_that_cannot_report_blocks_arming_in_every_m
     assert arm_problems("body", frame, None, stop_button=False) == [], "no stop button: body mode needs none"
     healthy = input_frame(1.0, RigidPose.identity())
     assert arm_problems("body", healthy, None, stop_button=True) == []
+
+
+def test_the_attach_and_detach_buttons_attach_and_detach_the_link() -> None:
+    """``safety.buttons.attach`` / ``detach`` (control.attach): the link starts detached, the left button
+    attaches it, the right one lets go; each press is one command, through the same queue."""
+    config = loopback_config(
+        "body",
+        task={"enabled": False},
+        control={"attach": {"start_attached": False}},
+        safety={"buttons": {"attach": 0, "detach": 1}},
+    )
+    mouse = SpaceMouseRig()
+    with mouse.start(config) as run:
+        run.arm_at(0.2)
+        run.at(0.4, lambda: _press(mouse, left=True))  # attach
+        run.at(0.5, lambda: _press(mouse))
+        run.at(0.8, lambda: _press(mouse, right=True))  # detach
+        run.at(0.9, lambda: _press(mouse))
+        run.run(1.2)
+
+    def attached(state: object) -> bool:
+        attach = getattr(state, "attach", None)
+        return attach is not None and attach.attached
+
+    assert not any(attached(s) for s in run.between(0.0, 0.399))
+    first = run.first(attached)
+    assert 0.4 <= first.t <= 0.411
+    assert all(attached(s) for s in run.between(first.t, 0.8))
+    assert not any(attached(s) for s in run.between(0.811, 1.2))
+    names = [request.name for _, request in run.requests]
+    assert names == ["arm"]  # the buttons went through the pipeline's own presses, not the test's queue
