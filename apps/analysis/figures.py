@@ -279,6 +279,7 @@ def targets_reached(counts: Sequence[TrialCount], tests: Sequence[TestResult], o
             level += 6.0
     ax.set_xticks(range(len(modes)), [MODE_TITLES[m] for m in modes])
     ax.set_ylim(0.0, max(110.0, level + 4.0))
+    ax.set_yticks(range(0, 101, 20))  # the brackets' room above 100 % is no share
     ax.set_ylabel("targets reached [%]")
     ax.set_title("Targets reached per mode (bar: pooled; dots: participants)")
     ax.grid(axis="y", alpha=0.3)
