@@ -14,6 +14,7 @@ from the loop. Background failures (a device thread dying) become faults.
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import time
 from collections.abc import Callable
@@ -415,9 +416,16 @@ class Daemon:
         if self.clock.realtime:
             watchdog.start()
         self.notifier.ready()
+        # What is built by now (the model, the adapters, the config, every module) lives as long as the
+        # run: frozen out of the garbage collector, a full collection scans only what the loop makes.
+        # Unfrozen, one took about 30 ms here for a loopback daemon's 55 000 objects: six ticks at
+        # 200 Hz, and a stall the watchdog stops on.
+        gc.collect()
+        gc.freeze()
         try:
             return await run_fixed_rate(self.clock, self.config.loop.rate_hz, step, should_stop, self.stats)
         finally:
+            gc.unfreeze()
             watchdog.stop()
             self.background.uninstall()
             self._stop_robot_bounded()

@@ -244,3 +244,22 @@ def test_real_time_loop_ticks_are_never_early() -> None:
     deadlines = np.array(starts) - stats.lateness_s
     if stats.missed_ticks == 0:
         np.testing.assert_allclose(np.diff(deadlines), PERIOD_S, atol=1e-9)
+
+
+def test_what_the_daemon_built_is_frozen_out_of_the_collector_while_it_runs() -> None:
+    """A full garbage collection scans only what the loop makes: the start-up's objects (model, adapters,
+    config) are frozen for the run (``gc.freeze``) and unfrozen after it."""
+    import gc
+
+    from daemon.config.models import Config
+    from daemon.runtime import Daemon
+
+    config = Config.model_validate({"zenoh": {"enabled": False}, "task": {"enabled": False}})
+    frozen_during: list[int] = []
+    with Daemon(config, SimulatedClock(0.0)) as daemon:
+        before = gc.get_freeze_count()
+        asyncio.run(
+            daemon.run(duration_s=0.02, on_tick=lambda now_s: frozen_during.append(gc.get_freeze_count()))
+        )
+    assert before == 0 and frozen_during and min(frozen_during) > 10_000  # the daemon's objects, and more
+    assert gc.get_freeze_count() == 0
