@@ -411,17 +411,18 @@ class Daemon:
             if on_tick is not None:
                 on_tick(now_s)
 
+        # What is built by now (the model, the adapters, the config, every module) lives as long as the
+        # run: frozen out of the garbage collector, a full collection scans only what the loop makes.
+        # Unfrozen, one took about 30 ms here for a loopback daemon's 55 000 objects: six ticks at
+        # 200 Hz, and a stall the watchdog stops on. The one collection before the freeze comes before
+        # the watchdog starts: it is not a stall of the loop.
+        gc.collect()
+        gc.freeze()
         watchdog = LoopWatchdog(self.config.safety.watchdog_timeout_s, self._watchdog_expired)
         self.background.install_thread_hook()
         if self.clock.realtime:
             watchdog.start()
         self.notifier.ready()
-        # What is built by now (the model, the adapters, the config, every module) lives as long as the
-        # run: frozen out of the garbage collector, a full collection scans only what the loop makes.
-        # Unfrozen, one took about 30 ms here for a loopback daemon's 55 000 objects: six ticks at
-        # 200 Hz, and a stall the watchdog stops on.
-        gc.collect()
-        gc.freeze()
         try:
             return await run_fixed_rate(self.clock, self.config.loop.rate_hz, step, should_stop, self.stats)
         finally:
