@@ -414,9 +414,9 @@ class Daemon:
         # What is built by now (the model, the adapters, the config, every module) lives as long as the
         # run: frozen out of the garbage collector, a full collection scans only what the loop makes.
         # Unfrozen, one took about 30 ms here for a loopback daemon's 55 000 objects: six ticks at
-        # 200 Hz, and a stall the watchdog stops on. The one collection before the freeze comes before
-        # the watchdog starts: it is not a stall of the loop.
-        gc.collect()
+        # 200 Hz, and a stall the watchdog stops on. No collection first: in a process with many more
+        # objects (a test run) it would delay the first tick by as much; what garbage is frozen with
+        # the rest is collected after the run, when it is unfrozen.
         gc.freeze()
         watchdog = LoopWatchdog(self.config.safety.watchdog_timeout_s, self._watchdog_expired)
         self.background.install_thread_hook()

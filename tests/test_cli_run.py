@@ -57,9 +57,10 @@ class Run:
         return f"exit {self.returncode}\n--- stdout (tail)\n{self.stdout[-2000:]}\n--- stderr\n{self.stderr}"
 
 
-# name -> (config document, extra arguments). A trial of 4 targets (the same sphere, fewer points) keeps
-# the suite's longest fixture within its budget while every mode and both arms run a trial end to end.
-SHORT_SPHERE_TARGETS = 2
+# name -> (config document, extra arguments). A trial of 2 targets (one point of the same sphere, then the
+# centre) keeps the suite's longest fixture within its budget while every mode and both arms run a trial
+# end to end.
+SHORT_SPHERE_TARGETS = 1
 RUNS: dict[str, tuple[dict[str, Any], list[str]]] = {
     "joystick": (
         {"zenoh": {"listen": ["<free>"]}, "task": {"sphere_targets": SHORT_SPHERE_TARGETS}},
