@@ -17,7 +17,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-fast lint bench clean
+.PHONY: run test test-fast lint lint-style lint-types lint-layers bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -30,9 +30,17 @@ $(STAMP): pyproject.toml | $(BIN)/python
 run: $(STAMP)
 	$(BIN)/bodylink run --config config.yaml --clock real
 
+# The three checks at once (mypy and the import contracts each take a core for tens of seconds).
 lint: $(STAMP)
+	$(MAKE) --no-print-directory -j 3 --output-sync=target lint-style lint-types lint-layers
+
+lint-style: $(STAMP)
 	$(BIN)/ruff check common protocol adapters daemon apps tests scripts
+
+lint-types: $(STAMP)
 	$(BIN)/mypy
+
+lint-layers: $(STAMP)
 	$(BIN)/lint-imports
 
 # Two passes. The deterministic tests (simulated clock, pure code) on two workers, one per core; then
