@@ -78,6 +78,11 @@ log = logging.getLogger("bodylink.pipeline")
 _BUTTON_COMMANDS = ("arm", "disarm", "stop", "reattach", "attach", "detach")
 
 
+def _pose_finite(pose: RigidPose) -> bool:
+    """The effector pose a new t0 may start from (an arm, an attach): every number finite."""
+    return bool(np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.rotation)))
+
+
 class ControlPipeline:
     """The daemon's per-tick computation, with the safety layer around the control law.
 
@@ -478,10 +483,7 @@ class ControlPipeline:
         if request.name == "arm":
             was_armed = supervisor.status == "armed"
             problems = arm_problems(self.mode, frame, robot_issue, self._stop_button, self._body_everywhere)
-            pose_finite = np.all(np.isfinite(effector_pose.position)) and np.all(
-                np.isfinite(effector_pose.rotation)
-            )
-            if not pose_finite:
+            if not _pose_finite(effector_pose):
                 problems.append(RobotProblem.EFFECTOR_POSE_NON_FINITE)
             if self._stalled_this_tick:
                 # This tick's inputs and feedback may have been read before the stall ended: the
@@ -541,10 +543,7 @@ class ControlPipeline:
         if self.attached:
             return None
         if self.supervisor.status == "armed":
-            pose_finite = np.all(np.isfinite(effector_pose.position)) and np.all(
-                np.isfinite(effector_pose.rotation)
-            )
-            if not pose_finite:
+            if not _pose_finite(effector_pose):
                 return RobotProblem.EFFECTOR_POSE_NON_FINITE
             self.control_law.anchor(effector_pose)
         self.attached = True
