@@ -16,7 +16,7 @@ from daemon.config.attach import Pointer
 from daemon.control.keep_out_view import KeepOutView
 from daemon.control.orientation import OrientationView
 from daemon.control.virtual_link import BubbleState, LinkOutput
-from daemon.decide.attach import GestureView
+from daemon.decide.attach import NO_GESTURE, GestureView
 from daemon.sense.input_frame import InputFrame
 from protocol.state import (
     SCHEMA_VERSION,
@@ -222,6 +222,21 @@ def build_state(
 def attach_message(attached: bool, pointer: Pointer, gesture: GestureView) -> AttachMessage:
     """The state's ``attach`` field: the link's attachment and this tick's gesture."""
     angle = gesture.angle_rad
+    if gesture == NO_GESTURE:
+        # No ray (always so with the default pointer, none): one of six messages, each built once
+        # (messages are frozen), not one a tick.
+        key = (attached, pointer)
+        message = _no_ray_messages.get(key)
+        if message is None:
+            message = _no_ray_messages[key] = construct(
+                AttachMessage,
+                attached=attached,
+                pointer=pointer,
+                on_effector=False,
+                progress=0.0,
+                angle_deg=None,
+            )
+        return message
     return construct(
         AttachMessage,
         attached=attached,
@@ -230,6 +245,9 @@ def attach_message(attached: bool, pointer: Pointer, gesture: GestureView) -> At
         progress=gesture.progress,
         angle_deg=None if angle is None else math.degrees(angle),
     )
+
+
+_no_ray_messages: dict[tuple[bool, str], AttachMessage] = {}
 
 
 def _orientation(view: OrientationView, reasons: list[str]) -> OrientationMessage:
