@@ -893,6 +893,38 @@ def test_fm07_hololens_stream_lost_stops_and_latches(endpoint: str) -> None:
 
 
 @zenoh_required
+@pytest.mark.parametrize("source", ["held", "body"])
+def test_fm07_a_lost_headset_stops_joystick_mode_when_the_head_turns_the_effector(
+    endpoint: str, source: str
+) -> None:
+    """With ``control.orientation.source: body`` the head is an input of joystick mode too: its stream
+    lost is the controlled stop it is in body mode (``body_stale``); with the orientation held, joystick
+    mode goes on without it."""
+    from apps.fake_headset import FakeHeadset
+
+    config = HeadsetRig.config(endpoint, control={"mode": "joystick", "orientation": {"source": source}})
+    with (
+        LoopRun.start(config) as run,
+        FakeHeadset(connect=[endpoint], key_prefix=HeadsetRig.PREFIX, frame="right_handed_z_up") as app,
+    ):
+        rig = HeadsetRig(app, run)
+        limits = run.daemon.config.inputs.body_age_limits
+        run.arm_at(0.2)
+        run.at(0.6, setter(rig, "streaming", False))
+        run.run(1.0)
+
+    assert [(accepted, reason) for _, accepted, reason in arm_replies(run)] == [(True, None)]
+    armed = run.first(lambda s: s.status == "armed")
+    if source == "held":
+        assert all(s.status == "armed" for s in run.between(armed.t, 0.99))  # until the run's own end
+        return
+    stopped = run.first(lambda s: s.status != "armed", from_s=armed.t)
+    # The stick at rest, the arm still: the stop completes in its own tick (disarmed, its reason kept).
+    assert stopped.status == "disarmed" and stopped.stop_reason == "body_stale"
+    assert_at_tick(stopped.t, 0.6 + limits.decelerate_s)
+
+
+@zenoh_required
 def test_fm07_hololens_relocalization_stops_using_it_and_latches(endpoint: str) -> None:
     from apps.fake_headset import FakeHeadset
 
