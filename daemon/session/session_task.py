@@ -14,7 +14,7 @@ Phases: familiarisation -> rest -> trial -> rest -> ... -> done.
   (the link is shaped there, by the arm's anchor, and stays fixed) or at once, with a re-shaped link,
   when the participant is armed already. The targets are centred per ``session.sphere_center``. With
   ``session.target_time_limit_s``, a target not validated within it is missed (``target: missed K
-  after X s``) and the next one appears (:mod:`daemon.session.missable_trial`). The
+  after X s``) and the next one appears (:meth:`daemon.task.trial.Trial.miss`). The
   trial's end is a controlled stop (``trial_done``), then rest. ``abort`` stops (``trial_aborted``):
   the trial is to run again (unless it was a redo, see rest).
 - **done**: every trial complete (:attr:`SessionTask.done`: the daemon run ends). The session is
@@ -39,7 +39,6 @@ from pydantic import ValidationError
 from common.reasons import StopReason
 from daemon.config.models import Config
 from daemon.session.manifest import Attempt, Manifest, ManifestError, TrialEntry
-from daemon.session.missable_trial import MissableTrial
 from daemon.task.targets import trial_targets
 from daemon.task.task import EventSink, TaskControl, TaskView
 from daemon.task.trial import TargetResult, Trial
@@ -101,7 +100,7 @@ class SessionTask:
         )
         self._phase: Phase = "starting"
         self._trial_index: int | None = None
-        self._trial: MissableTrial | None = None
+        self._trial: Trial | None = None
         self._shown: int | None = None
         self._last_effector: np.ndarray | None = None
         self.last_message: SessionMessage | None = None
@@ -306,7 +305,7 @@ class SessionTask:
             manifest.sphere_center_in_world_m = (float(position[0]), float(position[1]), float(position[2]))
         center = np.array(manifest.sphere_center_in_world_m)
         targets = trial_targets(center, task.sphere_radius_m, task.sphere_targets)
-        self._trial = MissableTrial(targets, task.tolerance_m, task.dwell_s)
+        self._trial = Trial(targets, task.tolerance_m, task.dwell_s)
         self._shown = None
         x, y, z = manifest.sphere_center_in_world_m
         self._event(

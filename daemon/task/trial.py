@@ -83,11 +83,36 @@ class Trial:
         result = TargetResult(
             self._index, (float(target[0]), float(target[1]), float(target[2])), True, self._appeared_s, now_s
         )
+        self._advance(result, now_s)
+        return result
+
+    def overdue(self, now_s: float, time_limit_s: float | None) -> bool:
+        """The current target has been shown ``time_limit_s`` [s] or longer without being validated
+        (never with no limit, no target left, or before the target's first update)."""
+        appeared_s = self._appeared_s
+        if time_limit_s is None or self.done or appeared_s is None:
+            return False
+        return now_s - appeared_s + 1e-9 >= time_limit_s
+
+    def miss(self, now_s: float) -> TargetResult:
+        """Give the current target up at ``now_s`` [s] (a session's ``target_time_limit_s``): its result,
+        not reached, and the next target appears now, as after a validation. The caller checks there
+        is a current target (:attr:`done` false)."""
+        index = self._index
+        target = self.targets_in_world[index]
+        appeared_s = now_s if self._appeared_s is None else self._appeared_s
+        result = TargetResult(
+            index, (float(target[0]), float(target[1]), float(target[2])), False, appeared_s, None
+        )
+        self._advance(result, now_s)
+        return result
+
+    def _advance(self, result: TargetResult, now_s: float) -> None:
+        """The current target is done with (reached or missed): the next appears now, no dwell carried."""
         self.results.append(result)
         self._index += 1
         self._appeared_s = now_s
         self._inside_since_s = None
-        return result
 
     def unreached(self, now_s: float) -> list[TargetResult]:
         """Results for the targets not reached (the current one and those never shown), at the end."""
